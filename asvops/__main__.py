@@ -1,0 +1,3 @@
+from asvops.cli import main
+
+main()

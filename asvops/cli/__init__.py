@@ -1,0 +1,34 @@
+"""The ``asvops`` command: the root only composes one Typer module per command group.
+
+Every :class:`~asvops.errors.AsvopsError` that reaches here becomes one clear message on stderr and exit
+code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from asvops.cli import profile
+from asvops.cli._console import fail
+from asvops.errors import AsvopsError
+
+app = typer.Typer(
+    name="asvops",
+    help="Field software for over-actuated autonomous surface vessels.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(profile.app, name="profile")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console entry point."""
+    try:
+        app(args=argv, prog_name="asvops")
+    except AsvopsError as exc:
+        fail(str(exc))
+    except KeyboardInterrupt:
+        sys.exit(130)

@@ -1,0 +1,1 @@
+"""Everything that touches bytes on a port: framing, parsing and one driver per device kind."""
