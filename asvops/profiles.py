@@ -157,17 +157,211 @@ def parse_profile(data: dict, source: str) -> Profile:
                    rate_hz=rate, B=B)
 
 
-def resolve_profile_path(path_or_name: str | Path) -> Path:
-    """A path as given, or the name of a shipped profile (``usna-sim`` → ``profiles/usna-sim.toml``)."""
+def _shipped_or_path(path_or_name: str | Path, folder: Path) -> Path:
+    """A path as given, or the name of a shipped file in ``folder`` (``usna-sim`` → ``folder/usna-sim.toml``)."""
     p = Path(path_or_name)
     if p.exists() or p.suffix or "/" in str(path_or_name):
         return p
-    shipped = PROFILES_DIR / f"{path_or_name}.toml"
+    shipped = folder / f"{path_or_name}.toml"
     return shipped if shipped.exists() else p
 
 
 def load_profile(path_or_name: str | Path) -> Profile:
     """Load and validate a profile file (or a shipped profile by name)."""
-    path = resolve_profile_path(path_or_name)
+    path = _shipped_or_path(path_or_name, PROFILES_DIR)
     return parse_profile(load_toml(path), str(path))
 
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Missions
+# ---------------------------------------------------------------------------------------------------------
+
+MISSIONS_DIR = PROFILES_DIR / "missions"
+_MAX_ORIGIN_DISTANCE_M = 100_000.0  # a local tangent plane is no place for a waypoint farther than this
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A target pose, either local (north_m, east_m) or geographic (lat, lon), held for ``hold_s`` seconds."""
+
+    heading_deg: float
+    hold_s: float
+    north_m: float | None = None
+    east_m: float | None = None
+    lat: float | None = None
+    lon: float | None = None
+
+    @property
+    def geographic(self) -> bool:
+        return self.lat is not None
+
+
+@dataclass(frozen=True)
+class Origin:
+    """The mission frame's origin: a given lat/lon, or None for "the first good fix"."""
+
+    lat: float | None
+    lon: float | None
+
+    @property
+    def first_fix(self) -> bool:
+        return self.lat is None
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A validated mission: a vessel profile, a frame, waypoints and limits."""
+
+    name: str
+    description: str
+    source: str
+    profile_path: Path
+    origin: Origin
+    north: str  # the frame's x axis: "true" or "magnetic" north
+    declination_deg: float
+    waypoints: tuple[Waypoint, ...]
+    start: tuple[float, float, float]  # where a simulated vessel starts: north m, east m, heading deg
+    time_limit_s: float
+    geofence_radius_m: float
+    tolerance_m: float
+    tolerance_deg: float
+
+    def profile(self) -> Profile:
+        return load_profile(self.profile_path)
+
+    def frame(self, lat0: float | None = None, lon0: float | None = None):
+        """The mission's LocalFrame, at its origin or (for a first-fix origin) at the given fix."""
+        from asvops.geo import LocalFrame
+
+        lat = self.origin.lat if lat0 is None else lat0
+        lon = self.origin.lon if lon0 is None else lon0
+        if lat is None or lon is None:
+            raise InputError("the mission's origin is the first fix: give the fix's lat/lon")
+        return LocalFrame(lat, lon, self.north, self.declination_deg)
+
+    def waypoints_ned(self, frame=None) -> np.ndarray:
+        """The waypoints as an (n, 3) array of (north m, east m, heading rad) in the mission frame."""
+        rows = []
+        for w in self.waypoints:
+            if w.geographic:
+                if frame is None:
+                    frame = self.frame()
+                n, e = frame.to_ned(w.lat, w.lon)
+                rows.append((float(n), float(e), np.radians(w.heading_deg)))
+            else:
+                rows.append((w.north_m, w.east_m, np.radians(w.heading_deg)))
+        return np.array(rows)
+
+
+def _read_waypoint(t: Table) -> Waypoint:
+    heading = t.number("heading_deg", check=lambda x: -360.0 <= x <= 360.0,
+                       expected="a heading in degrees clockwise from the frame's north, in [-360, 360]")
+    hold = t.number("hold_s", 0.0, check=lambda x: 0.0 <= x <= 86400.0, expected="a hold time in seconds, 0..86400")
+    local = t.has("north_m") or t.has("east_m")
+    geographic = t.has("lat") or t.has("lon")
+    if local and geographic:
+        raise t.error(None, "give either north_m/east_m or lat/lon, not both")
+    if geographic:
+        w = Waypoint(heading, hold,
+                     lat=t.number("lat", check=lambda x: -90.0 <= x <= 90.0, expected="a latitude in degrees, -90..90"),
+                     lon=t.number("lon", check=lambda x: -180.0 <= x <= 180.0,
+                                  expected="a longitude in degrees, -180..180"))
+    else:
+        big = "metres from the origin, within ±100 km"
+        w = Waypoint(heading, hold,
+                     north_m=t.number("north_m", check=lambda x: abs(x) <= _MAX_ORIGIN_DISTANCE_M, expected=big),
+                     east_m=t.number("east_m", check=lambda x: abs(x) <= _MAX_ORIGIN_DISTANCE_M, expected=big))
+    t.finish()
+    return w
+
+
+def _resolve_profile_ref(ref: str, mission_file: Path, table: Table) -> Path:
+    """A mission's ``profile``: a shipped profile name, or a path relative to the mission file."""
+    if "/" not in ref and "\\" not in ref and not ref.endswith(".toml"):
+        shipped = PROFILES_DIR / f"{ref}.toml"
+        if shipped.exists():
+            return shipped
+    path = (mission_file.parent / ref).resolve()
+    if not path.is_file():
+        raise table.error("profile", f"got {ref!r}; expected a shipped profile name or a profile file relative to "
+                          f"the mission file (no file at {path})")
+    return path
+
+
+def parse_mission(data: dict, source: str) -> Mission:
+    """Validate an already-parsed TOML document as a mission (``source`` is its file path)."""
+    top = Table(data, "", source)
+    name = top.string("name", Path(source).stem)
+    description = top.string("description", "")
+    profile_path = _resolve_profile_ref(top.string("profile", expected="a profile name or path"), Path(source), top)
+
+    frame = top.table("frame", {})
+    north = frame.string("north", "true", choices=("true", "magnetic"))
+    declination = frame.number("declination_deg", 0.0, check=lambda x: abs(x) <= 90.0,
+                               expected="the magnetic declination in degrees, east positive, within ±90")
+    origin_raw = frame.raw("origin", "first_fix", expected='"first_fix" or { lat = …, lon = … }')
+    if origin_raw == "first_fix":
+        origin = Origin(None, None)
+    elif isinstance(origin_raw, dict):
+        o = frame.table("origin")
+        origin = Origin(o.number("lat", check=lambda x: -90.0 <= x <= 90.0, expected="a latitude in degrees, -90..90"),
+                        o.number("lon", check=lambda x: -180.0 <= x <= 180.0,
+                                 expected="a longitude in degrees, -180..180"))
+        o.finish()
+    else:
+        raise frame.error("origin", f'got {origin_raw!r}; expected "first_fix" or a table {{ lat = …, lon = … }}')
+    frame.finish()
+
+    limits = top.table("limits", {})
+    time_limit = limits.number("time_limit_s", 3600.0, check=lambda x: 0 < x <= 7 * 86400.0,
+                               expected="the mission's time limit in seconds, > 0")
+    fence = limits.number("geofence_radius_m", 500.0, check=lambda x: 0 < x <= _MAX_ORIGIN_DISTANCE_M,
+                          expected="the geofence radius around the origin in metres, > 0")
+    tol_m = limits.number("tolerance_m", 1.0, check=lambda x: x > 0, expected="a position tolerance in metres, > 0")
+    tol_deg = limits.number("tolerance_deg", 5.0, check=lambda x: 0 < x <= 180,
+                            expected="a heading tolerance in degrees, in (0, 180]")
+    limits.finish()
+
+    start_t = top.table("start", {})
+    start = (start_t.number("north_m", 0.0, check=lambda x: abs(x) <= fence, expected="metres, inside the geofence"),
+             start_t.number("east_m", 0.0, check=lambda x: abs(x) <= fence, expected="metres, inside the geofence"),
+             start_t.number("heading_deg", 0.0, check=lambda x: -360 <= x <= 360, expected="degrees, in [-360, 360]"))
+    start_t.finish()
+
+    tables = top.tables("waypoints", min_count=1)
+    waypoints = tuple(_read_waypoint(t) for t in tables)
+    top.finish()
+
+    mission = Mission(name=name, description=description, source=source, profile_path=profile_path,
+                      origin=origin, north=north, declination_deg=declination, waypoints=waypoints, start=start,
+                      time_limit_s=time_limit, geofence_radius_m=fence, tolerance_m=tol_m, tolerance_deg=tol_deg)
+
+    if any(w.geographic for w in waypoints) and origin.first_fix:
+        # the frame is not known until the first fix, so place the frame at the first geographic waypoint to
+        # check the waypoints against each other; the geofence is checked again when the origin is known
+        first = next(w for w in waypoints if w.geographic)
+        check_frame = mission.frame(first.lat, first.lon)
+    else:
+        check_frame = mission.frame() if not origin.first_fix else None
+    previous = np.array([start[0], start[1], np.radians(start[2])])
+    for i, (t, row) in enumerate(zip(tables, mission.waypoints_ned(check_frame))):
+        distance = float(np.hypot(row[0], row[1]))
+        if distance > fence:
+            where = f"({row[0]:.1f} m north, {row[1]:.1f} m east)"
+            raise t.error(None, f"waypoint {i + 1} lies {distance:.1f} m from the origin {where}, outside the "
+                          f"geofence of {fence:g} m ([limits] geofence_radius_m)")
+        turn = abs((row[2] - previous[2] + np.pi) % (2 * np.pi) - np.pi)
+        if i > 0 and np.hypot(*(row[:2] - previous[:2])) < 1e-6 and turn < 1e-9:
+            raise t.error(None, f"waypoint {i + 1} repeats waypoint {i} (same position and heading); "
+                          "expected a move, or a longer hold_s on the previous one")
+        previous = row
+    return mission
+
+
+def load_mission(path_or_name: str | Path) -> Mission:
+    """Load and validate a mission file (or a shipped mission by name), and the profile it names."""
+    path = _shipped_or_path(path_or_name, MISSIONS_DIR)
+    mission = parse_mission(load_toml(path), str(path))
+    mission.profile()  # validate the named profile now, so a bad one is reported before anything starts
+    return mission
