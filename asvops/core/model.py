@@ -17,6 +17,8 @@ import numpy as np
 from asvops.core._checks import as_array
 from asvops.errors import InputError
 
+_TWO_PI = 2.0 * math.pi
+
 DRAG_NAMES: tuple[str, ...] = ("X_u", "Y_v", "Y_r", "N_v", "N_r", "X_uu", "Y_vv", "Y_vr", "N_vv", "N_vr")
 """Names of the ten drag coefficients, in the order of the regressor V(ν)."""
 
@@ -40,6 +42,12 @@ class RigidBody:
     def M(self) -> np.ndarray:
         """The 3×3 mass matrix of (2)."""
         return np.array([[self.m_u, 0.0, 0.0], [0.0, self.m_v, self.m_rv], [0.0, self.m_rv, self.I_r]])
+
+
+def wrap_angle(angle: float) -> float:
+    """``angle`` wrapped to (−π, π] (radians)."""
+    w = math.remainder(angle, _TWO_PI)
+    return w + _TWO_PI if w <= -math.pi else w
 
 
 def rotation(psi: float) -> np.ndarray:
