@@ -1,0 +1,74 @@
+"""Fixtures shared by the device tests: the real NMEA captures, ptys, a settable clock."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+import pytest
+
+from mock_devices.ptys import Pty, open_pty
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+CAPTURES = (REPO_ROOT / ".." / "shared" / "nmea-captures").resolve()
+
+
+@pytest.fixture(scope="session")
+def captures_dir() -> Path:
+    """The gpsd regression captures (``X.log`` + ``X.log.chk``) kept beside the repository."""
+    if not CAPTURES.is_dir() or not any(CAPTURES.glob("*.log")):
+        pytest.skip(f"NMEA captures not found: expected the folder shared/nmea-captures beside the repo ({CAPTURES})")
+    return CAPTURES
+
+
+@pytest.fixture
+def pty():
+    p = open_pty()
+    yield p
+    p.close()
+
+
+@pytest.fixture
+def make_pty():
+    """A factory of ptys, all closed at the end of the test."""
+    made: list[Pty] = []
+
+    def make() -> Pty:
+        p = open_pty()
+        made.append(p)
+        return p
+
+    yield make
+    for p in made:
+        p.close()
+
+
+class FakeClock:
+    """A clock the test sets by hand (``clock.now = 12.0``); callable like ``time.monotonic``."""
+
+    def __init__(self, now: float = 1000.0) -> None:
+        self.now = now
+
+    def __call__(self) -> float:
+        return self.now
+
+
+@pytest.fixture
+def fake_clock() -> FakeClock:
+    return FakeClock()
+
+
+def _wait_until(predicate: Callable[[], bool], timeout: float = 3.0, interval: float = 0.005) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return bool(predicate())
+
+
+@pytest.fixture
+def wait_until() -> Callable[..., bool]:
+    """``wait_until(predicate, timeout=3.0)``: poll until it holds; returns whether it did."""
+    return _wait_until
