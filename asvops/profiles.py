@@ -47,6 +47,31 @@ class Gains:
 
 
 @dataclass(frozen=True)
+class Estimation:
+    """How the loop estimates p and ν from fixes and headings (§7): the paper's low-pass, or a Kalman filter."""
+
+    method: str  # "kalman" or "lowpass"
+    sigma_pos_m: float
+    sigma_heading_deg: float
+    q_pos: float  # white-acceleration spectral density, m²/s³
+    q_heading: float  # rad²/s³
+    gate: bool  # innovation gating of fixes and headings (Kalman only)
+    lowpass_cutoff_hz: float
+
+
+@dataclass(frozen=True)
+class Safety:
+    """When the loop stops trusting its inputs: thrust goes to zero until they are good again."""
+
+    max_position_age_s: float
+    max_heading_age_s: float
+    min_fix_quality: int
+    min_satellites: int
+    max_hdop: float
+    overrun_streak: int  # this many overrun cycles in a row is a fault
+
+
+@dataclass(frozen=True)
 class Profile:
     """A validated vessel profile."""
 
@@ -60,6 +85,8 @@ class Profile:
     gains: Gains
     safety_factor: float
     rate_hz: float
+    estimation: Estimation
+    safety: Safety
     B: np.ndarray = field(repr=False)
 
     @property
@@ -141,6 +168,37 @@ def parse_profile(data: dict, source: str) -> Profile:
     rate = control.number("rate_hz", 10.0, check=lambda x: 0.1 <= x <= 1000,
                           expected="the control loop rate in Hz, in [0.1, 1000]")
     control.finish()
+
+    est = top.table("estimation", {})
+    estimation = Estimation(
+        method=est.string("method", "kalman", choices=("kalman", "lowpass")),
+        sigma_pos_m=est.number("sigma_pos_m", 1.0, check=lambda x: x > 0, expected="a position noise σ in m, > 0"),
+        sigma_heading_deg=est.number("sigma_heading_deg", 1.0, check=lambda x: x > 0,
+                                     expected="a heading noise σ in degrees, > 0"),
+        q_pos=est.number("q_pos", 0.05, check=lambda x: x > 0, expected="an acceleration spectral density, m²/s³, > 0"),
+        q_heading=est.number("q_heading", 0.01, check=lambda x: x > 0,
+                             expected="a yaw acceleration spectral density, rad²/s³, > 0"),
+        gate=est.boolean("gate", True),
+        lowpass_cutoff_hz=est.number("lowpass_cutoff_hz", 0.5, check=lambda x: x > 0,
+                                     expected="a cutoff frequency in Hz, > 0"),
+    )
+    est.finish()
+
+    saf = top.table("safety", {})
+    limits = Safety(
+        max_position_age_s=saf.number("max_position_age_s", 3.0, check=lambda x: x > 0,
+                                      expected="the oldest position the loop acts on, in s, > 0"),
+        max_heading_age_s=saf.number("max_heading_age_s", 1.0, check=lambda x: x > 0,
+                                     expected="the oldest heading the loop acts on, in s, > 0"),
+        min_fix_quality=saf.integer("min_fix_quality", 1, check=lambda x: 1 <= x <= 8,
+                                    expected="the lowest GGA fix quality accepted, 1..8"),
+        min_satellites=saf.integer("min_satellites", 4, check=lambda x: 0 <= x <= 64,
+                                   expected="the fewest satellites accepted, 0..64"),
+        max_hdop=saf.number("max_hdop", 5.0, check=lambda x: x > 0, expected="the largest HDOP accepted, > 0"),
+        overrun_streak=saf.integer("overrun_streak", 5, check=lambda x: x >= 1,
+                                   expected="overrun cycles in a row that make a fault, >= 1"),
+    )
+    saf.finish()
     top.finish()
 
     B = thrust_matrix(np.radians([t.alpha_deg for t in thrusters]), [t.r_m for t in thrusters],
@@ -154,7 +212,7 @@ def parse_profile(data: dict, source: str) -> Profile:
                           "expected at least four thrusters whose forces surround the origin")
     return Profile(name=name, description=description, source=source, body=body, drag=drag,
                    drag_bound=drag_bound, thrusters=thrusters, gains=gains, safety_factor=safety,
-                   rate_hz=rate, B=B)
+                   rate_hz=rate, estimation=estimation, safety=limits, B=B)
 
 
 def _shipped_or_path(path_or_name: str | Path, folder: Path) -> Path:
