@@ -7,7 +7,7 @@ Every error names the file, the key path, the value and what was expected.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,14 +27,58 @@ def _frozen(values: tuple[float, ...] | list[float] | np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class ThrustCurve:
+    """Measured thrust against duty (0..1) for one thruster, both rising from 0; a deadband in newtons."""
+
+    duty: tuple[float, ...]
+    thrust_n: tuple[float, ...]
+    deadband_n: float = 0.0
+
+
+@dataclass(frozen=True)
 class Thruster:
-    """One unidirectional thruster: pushes along α from the bow, sits at polar (r, θ) on the hull."""
+    """One unidirectional thruster: pushes along α from the bow, sits at polar (r, θ) on the hull.
+
+    Wiring: on AX3500s, ``controller`` (index into the profile's roboteq ports), ``channel`` ("A" or "B") and
+    which letter case drives it forward; on the hub, its place in the thruster list.
+    """
 
     name: str
     alpha_deg: float
     r_m: float
     theta_deg: float
     tau_max_n: float
+    controller: int = 0
+    channel: str = "A"
+    forward_upper: bool = True
+    curve: ThrustCurve | None = None  # None: thrust proportional to duty
+
+
+@dataclass(frozen=True)
+class SerialPort:
+    """A serial device: a pyserial URL (a device path, a pty, ``socket://…``) and its line settings."""
+
+    url: str
+    baudrate: int
+    bytesize: int
+    parity: str
+    stopbits: float
+
+
+@dataclass(frozen=True)
+class Devices:
+    """The vessel's serial devices, and which motor wiring the loop uses by default."""
+
+    gps: SerialPort
+    gps_rate_hz: float  # expected fixes per second
+    gps_require_checksum: bool
+    lever_arm_m: tuple[float, float]  # GPS antenna in the body frame: forward, starboard (m)
+    compass: SerialPort
+    compass_rate_hz: float
+    compass_reference: str  # "magnetic" or "true"
+    motors: str  # "roboteq" or "rabbit"
+    roboteq: tuple[SerialPort, ...]
+    rabbit: SerialPort | None
 
 
 @dataclass(frozen=True)
@@ -87,6 +131,7 @@ class Profile:
     rate_hz: float
     estimation: Estimation
     safety: Safety
+    devices: Devices
     B: np.ndarray = field(repr=False)
 
     @property
@@ -109,6 +154,27 @@ def _read_drag(table: Table, *, expected: str) -> np.ndarray:
     return _frozen(values)
 
 
+def _read_curve(t: Table, tau_max: float) -> ThrustCurve | None:
+    if not t.has("thrust_curve"):
+        return None
+    c = t.table("thrust_curve")
+    duty = c.numbers("duty", None, check=lambda x: 0.0 <= x <= 1.0, expected="duty fractions in [0, 1]")
+    thrust = c.numbers("thrust_N", None, check=lambda x: x >= 0.0, expected="thrusts in newtons, >= 0")
+    deadband = c.number("deadband_N", 0.0, check=lambda x: x >= 0.0, expected="a deadband in newtons, >= 0")
+    c.finish()
+    if len(duty) != len(thrust) or len(duty) < 2:
+        raise c.error("duty", f"got {len(duty)} duty values and {len(thrust)} thrusts; expected two equal-length "
+                      "arrays of at least two points")
+    if duty[0] != 0.0 or duty[-1] != 1.0 or any(b <= a for a, b in zip(duty, duty[1:])):
+        raise c.error("duty", f"got {list(duty)}; expected strictly rising values from 0 to 1")
+    if thrust[0] != 0.0 or any(b < a for a, b in zip(thrust, thrust[1:])) or thrust[-1] <= 0.0:
+        raise c.error("thrust_N", f"got {list(thrust)}; expected values rising from 0 to a positive maximum")
+    if abs(thrust[-1] - tau_max) > 1e-9 * max(1.0, tau_max):
+        raise c.error("thrust_N", f"ends at {thrust[-1]!r} N; expected the thruster's tau_max_N = {tau_max!r} at "
+                      "full duty")
+    return ThrustCurve(duty, thrust, deadband)
+
+
 def _read_thruster(t: Table, index: int) -> Thruster:
     thruster = Thruster(
         name=t.string("name", f"T{index + 1}"),
@@ -120,9 +186,80 @@ def _read_thruster(t: Table, index: int) -> Thruster:
                            expected="the polar angle of the position in degrees, clockwise, in [-360, 360]"),
         tau_max_n=t.number("tau_max_N", check=lambda x: 0.0 <= x <= 1e7,
                            expected="the maximum thrust in newtons, in [0, 1e7]"),
+        controller=t.integer("controller", index // 2, check=lambda x: 0 <= x < 64,
+                             expected="the index of its AX3500 in [devices.roboteq] ports, 0..63"),
+        channel=t.string("channel", "AB"[index % 2], choices=("A", "B")),
+        forward_upper=t.string("forward", "upper", choices=("upper", "lower")) == "upper",
     )
+    thruster = replace(thruster, curve=_read_curve(t, thruster.tau_max_n))
     t.finish()
     return thruster
+
+
+_PARITIES = ("N", "E", "O", "M", "S")
+
+
+def _read_port(t: Table, baudrate: int, bytesize: int = 8, parity: str = "N") -> SerialPort:
+    port = SerialPort(
+        url=t.string("url", expected="a serial port: a device path or a pyserial URL"),
+        baudrate=t.integer("baudrate", baudrate, check=lambda x: 50 <= x <= 4_000_000,
+                           expected="a baud rate, e.g. 4800, 9600, 115200"),
+        bytesize=t.integer("bytesize", bytesize, check=lambda x: x in (5, 6, 7, 8), expected="5, 6, 7 or 8"),
+        parity=t.string("parity", parity, choices=_PARITIES),
+        stopbits=t.number("stopbits", 1, check=lambda x: x in (1, 1.5, 2), expected="1, 1.5 or 2"),
+    )
+    if not port.url.strip():
+        raise t.error("url", "got an empty string; expected a serial port")
+    return port
+
+
+def _read_devices(top: Table, thrusters: tuple[Thruster, ...]) -> Devices:
+    dev = top.table("devices", {})
+    gps_t = dev.table("gps", {"url": "/dev/ttyUSB0"})
+    gps = _read_port(gps_t, 4800)
+    gps_rate = gps_t.number("rate_hz", 1.0, check=lambda x: 0.05 <= x <= 50, expected="fixes per second, 0.05..50")
+    require = gps_t.boolean("require_checksum", True)
+    arm = gps_t.numbers("lever_arm_m", 2, [0.0, 0.0], check=lambda x: abs(x) <= 100,
+                        expected="offsets in metres (forward, starboard) of the antenna")
+    gps_t.finish()
+    comp_t = dev.table("compass", {"url": "/dev/ttyUSB1"})
+    compass = _read_port(comp_t, 4800)
+    comp_rate = comp_t.number("rate_hz", 10.0, check=lambda x: 0.05 <= x <= 50,
+                              expected="headings per second, 0.05..50")
+    reference = comp_t.string("reference", "magnetic", choices=("magnetic", "true"))
+    comp_t.finish()
+    motors = dev.string("motors", "roboteq", choices=("roboteq", "rabbit"))
+    n_controllers = max(t.controller for t in thrusters) + 1
+    default_ports = [{"url": f"/dev/ttyUSB{2 + i}"} for i in range(n_controllers)]
+    rq = dev.table("roboteq", {"ports": default_ports})
+    port_tables = rq.tables("ports", min_count=1) if rq.has("ports") else []
+    ports = []
+    for p in port_tables:
+        ports.append(_read_port(p, 9600, 7, "E"))
+        p.finish()
+    rq.finish()
+    if ports and n_controllers > len(ports):
+        bad = next(i for i, t in enumerate(thrusters) if t.controller >= len(ports))
+        raise ConfigError(top.file, f"thrusters[{bad}].controller",
+                          f"got {thrusters[bad].controller}; expected an index below the {len(ports)} "
+                          "[[devices.roboteq.ports]]")
+    used = [(t.controller, t.channel) for t in thrusters]
+    for i, wire in enumerate(used):
+        if used.index(wire) != i:
+            raise ConfigError(top.file, f"thrusters[{i}].channel",
+                              f"controller {wire[0]} channel {wire[1]} already drives thruster "
+                              f"{thrusters[used.index(wire)].name}; expected one thruster per channel")
+    rabbit = None
+    if dev.has("rabbit"):
+        rb = dev.table("rabbit")
+        rabbit = _read_port(rb, 115200)
+        rb.finish()
+    elif motors == "rabbit":
+        raise dev.error("motors", 'is "rabbit" but there is no [devices.rabbit] table with the hub\'s url')
+    dev.finish()
+    return Devices(gps=gps, gps_rate_hz=gps_rate, gps_require_checksum=require, lever_arm_m=arm, compass=compass,
+                   compass_rate_hz=comp_rate, compass_reference=reference, motors=motors, roboteq=tuple(ports),
+                   rabbit=rabbit)
 
 
 def parse_profile(data: dict, source: str) -> Profile:
@@ -199,6 +336,7 @@ def parse_profile(data: dict, source: str) -> Profile:
                                    expected="overrun cycles in a row that make a fault, >= 1"),
     )
     saf.finish()
+    devices = _read_devices(top, thrusters)
     top.finish()
 
     B = thrust_matrix(np.radians([t.alpha_deg for t in thrusters]), [t.r_m for t in thrusters],
@@ -212,7 +350,7 @@ def parse_profile(data: dict, source: str) -> Profile:
                           "expected at least four thrusters whose forces surround the origin")
     return Profile(name=name, description=description, source=source, body=body, drag=drag,
                    drag_bound=drag_bound, thrusters=thrusters, gains=gains, safety_factor=safety,
-                   rate_hz=rate, estimation=estimation, safety=limits, B=B)
+                   rate_hz=rate, estimation=estimation, safety=limits, devices=devices, B=B)
 
 
 def _shipped_or_path(path_or_name: str | Path, folder: Path) -> Path:
