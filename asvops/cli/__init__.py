@@ -10,7 +10,8 @@ import sys
 
 import typer
 
-from asvops.cli import profile
+from asvops.cli import plan, profile, run, sim
+from asvops.cli import bench
 from asvops.cli._console import fail
 from asvops.errors import AsvopsError
 
@@ -22,6 +23,10 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(profile.app, name="profile")
+app.command("sim")(sim.sim)
+app.command("plan")(plan.plan)
+app.add_typer(run.app, name="run")
+app.command("bench")(bench.bench)
 
 
 def main(argv: list[str] | None = None) -> None:

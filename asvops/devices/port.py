@@ -37,6 +37,8 @@ __all__ = [
     "Sample",
     "Sent",
     "SerialSettings",
+    "TappedPort",
+    "tapped_opener",
     "open_port",
 ]
 
@@ -91,6 +93,53 @@ def open_port(
         raise DeviceError(f"{where}: cannot open: {e}") from e
 
 
+Tap = Callable[[str, bytes], object]
+"""Called with ("rx" or "tx", bytes) for every byte that crosses a tapped port (for the recording)."""
+
+
+class TappedPort:
+    """A serial port that hands a copy of every byte read or written to ``tap``, like pyserial's ``spy://``
+    but to a callback. Everything else is the wrapped port's (attributes are read and set through)."""
+
+    def __init__(self, port: serial.SerialBase, tap: Tap) -> None:
+        object.__setattr__(self, "_port", port)
+        object.__setattr__(self, "_tap", tap)
+
+    def read(self, size: int = 1) -> bytes:
+        data = self._port.read(size)
+        if data:
+            self._safe_tap("rx", data)
+        return data
+
+    def write(self, data: bytes) -> int | None:
+        n = self._port.write(data)
+        self._safe_tap("tx", bytes(data))
+        return n
+
+    def _safe_tap(self, direction: str, data: bytes) -> None:
+        try:
+            self._tap(direction, data)
+        except Exception:  # a recording problem must never break the device
+            log.exception("tap failed")
+
+    def __getattr__(self, name: str):
+        return getattr(self._port, name)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        setattr(self._port, name, value)
+
+
+def tapped_opener(tap: Tap | None, opener: Callable[..., serial.SerialBase] = serial.serial_for_url):
+    """An ``opener`` for the motor drivers that wraps the port they open in a :class:`TappedPort`."""
+    if tap is None:
+        return opener
+
+    def open_tapped(url: str, **kw: object):
+        return TappedPort(opener(url, **kw), tap)
+
+    return open_tapped
+
+
 @dataclass(frozen=True)
 class Sample(Generic[T]):
     """The latest value of some kind, when it arrived (``time``, the driver's clock) and how old it is now."""
@@ -125,8 +174,9 @@ class NmeaPortReader:
 
     ``queue_size`` bounds :attr:`queue` (0: no queue); ``on_receive`` is called with every :class:`Received`
     and :class:`Sent` (from the reader thread, or for Sent from the writing thread). ``fail_fast`` makes :meth:`start` raise DeviceError when the first open fails; without
-    it the thread keeps retrying as after a disconnect. Use as a context manager or call :meth:`start` and
-    :meth:`close`.
+    it the thread keeps retrying as after a disconnect. ``tap`` sees every raw byte both ways, garbage and
+    rejected sentences included (the recording keeps them all). Use as a context manager or call
+    :meth:`start` and :meth:`close`.
     """
 
     kind = "NMEA device"
@@ -149,8 +199,10 @@ class NmeaPortReader:
         read_timeout: float = 0.05,
         fail_fast: bool = True,
         prompts: bytes = b"",
+        tap: Tap | None = None,
     ) -> None:
         self.url = url
+        self.tap = tap
         self.settings = SerialSettings(baudrate, bytesize, parity, stopbits)
         self.name = name or self.kind
         self.clock = clock
@@ -272,6 +324,8 @@ class NmeaPortReader:
     # -- the reader thread ----------------------------------------------------------------------------------
     def _open(self) -> None:
         port = open_port(self.url, self.settings, timeout=self.read_timeout, device=self.name)
+        if self.tap is not None:
+            port = TappedPort(port, self.tap)
         with self._lock:
             self._reader.reset()
             self._port = port

@@ -13,7 +13,7 @@ from asvops.devices.thrust_map import ThrustMap
 from asvops.errors import DeviceError, InputError, ShapeError
 from mock_devices.roboteq import AX3500Emulator, serve
 
-FAST = dict(reply_timeout=0.03, retry_backoff=0.05)
+FAST = dict(reply_timeout=0.1, retry_backoff=0.1)  # generous: a loaded CI machine is slow to schedule
 
 
 @pytest.fixture
@@ -85,7 +85,7 @@ def test_enter_serial_mode_from_rc_mode_sends_a_cr_then_ten(rig):
 
 def test_enter_serial_mode_when_already_in_serial_mode_probes(rig):
     emu, _, ctl = rig()
-    assert ctl.enter_serial_mode(ok_timeout=0.05) == "already"
+    assert ctl.enter_serial_mode(ok_timeout=0.2) == "already"
     assert bytes(emu.received) == b"\r" * 11 + b"?e\r"
 
 
@@ -185,7 +185,7 @@ def test_silent_controller_fails_fast_and_is_marked_not_responding(rig):
     t = time.monotonic()
     with pytest.raises(DeviceError, match="no echo"):
         ctl.send("A", 2)
-    assert time.monotonic() - t < 0.1  # one reply_timeout, no retries into a dead line
+    assert time.monotonic() - t < 0.19  # one reply_timeout (0.1 s), no retries into a dead line
     assert not ctl.responding and ctl.status.timeouts == 1
     with pytest.raises(DeviceError, match=runner.path):
         ctl.check()
@@ -216,8 +216,10 @@ def test_queries_are_parsed(rig):
 def test_no_command_for_a_second_trips_the_controller_watchdog(rig):
     emu, _, ctl = rig()
     ctl.send("A", 0x40)
-    time.sleep(1.15)
-    assert emu.power["A"] == 0 and emu.watchdog_trips >= 1
+    time.sleep(0.9)
+    assert emu.power["A"] == 0x40 and emu.watchdog_trips == 0  # not before the second is up
+    assert wait_until(lambda: emu.watchdog_trips >= 1, timeout=2.0)
+    assert emu.power["A"] == 0
     assert ctl.poll() >= 1
     assert ctl.status.watchdog_trips >= 1
     assert any(e.kind == "watchdog" for e in ctl.events())

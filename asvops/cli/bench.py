@@ -1,0 +1,206 @@
+"""``asvops bench``: how fast the in-loop numerics are on this machine, measured side by side.
+
+The command is a list of benchmark sections (:data:`SECTIONS`); each section measures and returns plain rows,
+the command prints them as one table per section, or everything as one JSON object with ``--json``. A new
+benchmark is one more :class:`Section`.
+
+Timings are wall-clock (``time.perf_counter_ns`` around each call), interleaved between the methods demand by
+demand so that a busy machine slows every method alike. They are noisy on a shared machine: compare the
+ratios, and rerun with more ``--samples`` before believing a p99.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import typer
+from rich import box
+from rich.table import Table
+
+from asvops.cli._console import out, print_json
+from asvops.core.allocation import Allocator
+from asvops.core.thrusters import positively_spans, tau_bar_net, thrust_matrix
+from asvops.profiles import load_profile
+
+
+@dataclass(frozen=True)
+class BenchOptions:
+    """What every section gets: demands per sequence, passes over each sequence, the random seed."""
+
+    samples: int
+    repeats: int
+    seed: int
+
+
+@dataclass
+class SectionResult:
+    """A section's output: rows (flat dicts, one per measured line) and target checks."""
+
+    columns: list[tuple[str, str]]  # (key, heading) in display order
+    rows: list[dict] = field(default_factory=list)
+    checks: list[dict] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Section:
+    name: str
+    title: str
+    run: Callable[[BenchOptions], SectionResult]
+
+
+# --------------------------------------------------------------------------------------------------------
+# allocation
+
+_ALLOC_METHODS = (("asvops", "active_set"), ("clarabel", "clarabel"), ("bvls", "bvls"))
+
+
+def random_spanning_B(rng: np.random.Generator, n: int, tau_max: float = 25.0) -> np.ndarray:
+    """A random layout of n thrusters whose forces positively span R³ (non-spanning draws are redrawn)."""
+    while True:
+        B = thrust_matrix(rng.uniform(0, 2 * math.pi, n), rng.uniform(0.2, 3.0, n), rng.uniform(0, 2 * math.pi, n))
+        if positively_spans(B, np.full(n, tau_max)):
+            return B
+
+
+def smooth_demands(radius: float, m: int) -> np.ndarray:
+    """A slowly varying τ_net as a 10 Hz loop would ask for it; it leaves the τ̄_net ball now and then."""
+    s = np.arange(m) * 0.1
+    return 1.3 * radius * np.column_stack((np.sin(s / 7.0), np.cos(s / 11.0), np.sin(s / 5.0 + 1.0)))
+
+
+def random_demands(rng: np.random.Generator, radius: float, m: int) -> np.ndarray:
+    """Independent τ_net uniform in the cube ±1.5 τ̄_net: no warm start helps."""
+    return rng.uniform(-1.5 * radius, 1.5 * radius, (m, 3))
+
+
+def _percentiles(ns: list[int]) -> tuple[float, float]:
+    us = np.asarray(ns, dtype=np.float64) * 1e-3
+    return float(np.median(us)), float(np.percentile(us, 99))
+
+
+def allocation_section(opts: BenchOptions) -> SectionResult:
+    """Solve time of the allocator against Clarabel and scipy BVLS, same demands, same run."""
+    rng = np.random.default_rng(opts.seed)
+    sim = load_profile("usna-sim")
+    cases = [("usna-sim 6", np.array(sim.B), np.array(sim.tau_max))]
+    for n in (24, 100):
+        cases.append((f"random {n}", random_spanning_B(rng, n), np.full(n, 25.0)))
+    result = SectionResult(columns=[("case", "case"), ("sequence", "demands"), ("method", "method"),
+                                    ("median_us", "med µs"), ("p99_us", "p99 µs"),
+                                    ("ratio_median", "×median"), ("ratio_p99", "×p99"),
+                                    ("max_objective_gap", "Δ‖r‖²")])
+    for case, B, tau_max in cases:
+        radius = tau_bar_net(B, tau_max)
+        sequences = (("smooth", smooth_demands(radius, opts.samples)),
+                     ("random", random_demands(rng, radius, opts.samples)))
+        for seq_name, demands in sequences:
+            allocators = [Allocator(B, 0.0, tau_max, method=method) for _, method in _ALLOC_METHODS]
+            times: list[list[int]] = [[] for _ in allocators]
+            gap = [0.0 for _ in allocators]
+            for _ in range(opts.repeats):
+                for a in allocators:
+                    a.reset()
+                for t in demands:
+                    f0 = 0.0
+                    for k, a in enumerate(allocators):
+                        t0 = time.perf_counter_ns()
+                        res = a.solve(t)
+                        times[k].append(time.perf_counter_ns() - t0)
+                        f = res.residual**2
+                        if k == 0:
+                            f0 = f
+                        else:
+                            gap[k] = max(gap[k], (f - f0) / max(1.0, float(t @ t)))
+            base_med, base_p99 = _percentiles(times[0])
+            for k, (label, _) in enumerate(_ALLOC_METHODS):
+                med, p99 = _percentiles(times[k])
+                result.rows.append({"case": case, "n": int(B.shape[1]), "sequence": seq_name, "method": label,
+                                    "median_us": med, "p99_us": p99, "ratio_median": med / base_med,
+                                    "ratio_p99": p99 / base_p99, "max_objective_gap": gap[k]})
+
+    def row(case: str, seq: str, method: str) -> dict:
+        return next(r for r in result.rows if r["case"] == case and r["sequence"] == seq and r["method"] == method)
+
+    def check(name: str, value: float, limit: float, at_most: bool = True) -> dict:
+        return {"name": name, "value": value, "limit": limit, "ok": value <= limit if at_most else value >= limit}
+
+    sim6 = row("usna-sim 6", "smooth", "asvops")
+    result.checks = [
+        check("N=6 smooth median µs", sim6["median_us"], 20.0),
+        check("N=6 smooth p99 µs", sim6["p99_us"], 100.0),
+        check("N=6 smooth ×faster than clarabel", row("usna-sim 6", "smooth", "clarabel")["ratio_median"], 5.0,
+              at_most=False),
+    ]
+    for seq in ("smooth", "random"):
+        result.checks.append(check(f"N=100 {seq} median µs", row("random 100", seq, "asvops")["median_us"], 500.0))
+    result.notes.append("asvops: the numba active set + simplex; clarabel, bvls (scipy lsq_linear): stage 1 by the "
+                        "reference solver, then the same compiled tie-break. ×median, ×p99: time over asvops's. "
+                        "Δ‖r‖²: the largest (‖Bτ−τ_net‖² − asvops's)/max(1, ‖τ_net‖²) in the run, > 0 when the "
+                        "reference is worse.")
+    return result
+
+
+SECTIONS: list[Section] = [
+    Section("allocation", "Thrust allocation: one solve (24)-(25), warm-started where the method can",
+            allocation_section),
+]
+
+
+# --------------------------------------------------------------------------------------------------------
+# the command
+
+
+def _fmt(value: object) -> str:
+    if isinstance(value, float):
+        if value == 0.0:
+            return "0"
+        if abs(value) < 1e-3 or abs(value) >= 1e5:
+            return f"{value:.0e}"
+        return f"{value:.1f}" if abs(value) >= 10 else f"{value:.2f}"
+    return str(value)
+
+
+def bench(
+    samples: int = typer.Option(500, "--samples", min=1, help="Demands per sequence."),
+    repeats: int = typer.Option(2, "--repeats", min=1, help="Passes over each sequence (warm starts reset)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the random configurations and demands."),
+    section: list[str] = typer.Option(None, "--section", help="Run only these sections (repeatable)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
+) -> None:
+    """Time the in-loop numerics against reference solvers, side by side in one run."""
+    names = [s.name for s in SECTIONS]
+    chosen = section or names
+    unknown = [s for s in chosen if s not in names]
+    if unknown:
+        raise typer.BadParameter(f"unknown section {unknown[0]!r}; expected one of {', '.join(names)}",
+                                 param_hint="--section")
+    opts = BenchOptions(samples=samples, repeats=repeats, seed=seed)
+    report: dict = {"samples": samples, "repeats": repeats, "seed": seed, "sections": []}
+    for sec in SECTIONS:
+        if sec.name not in chosen:
+            continue
+        res = sec.run(opts)
+        report["sections"].append({"name": sec.name, "title": sec.title, "rows": res.rows, "checks": res.checks,
+                                   "notes": res.notes})
+        if as_json:
+            continue
+        table = Table(title=f"{sec.title}\n{samples} demands × {repeats} repeats, seed {seed}", title_justify="left",
+                      box=box.SIMPLE_HEAD, pad_edge=False)
+        for key, heading in res.columns:
+            text = isinstance(res.rows[0][key], str)
+            table.add_column(heading, justify="left" if text else "right", no_wrap=text)
+        for r in res.rows:
+            table.add_row(*(_fmt(r[key]) for key, _ in res.columns))
+        out.print(table)
+        for c in res.checks:
+            verdict = "[green]ok[/]" if c["ok"] else "[red]missed[/]"
+            out.print(f"  {c['name']}: {_fmt(c['value'])} (target {_fmt(c['limit'])}) {verdict}")
+        for note in res.notes:
+            out.print(f"  [dim]{note}[/]")
+    if as_json:
+        print_json(report)

@@ -1,0 +1,206 @@
+"""``asvops run mission``: the main job. Pre-flight, the loop, a live dashboard, a summary, an MCAP recording."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import typer
+from rich.live import Live
+from rich.table import Table
+
+from asvops.cli._console import err, out, print_json
+from asvops.errors import AsvopsError
+from asvops.profiles import load_mission, load_profile
+from asvops.runtime.loop import EXIT_SIGINT, EXIT_SIGTERM, MissionRun, Ports, RunConfig, Status
+
+app = typer.Typer(help="Run a mission on the vessel (or on the built-in mock vessel).", no_args_is_help=True)
+
+DEFAULT_LOG_DIR = Path("logs")
+
+
+class MockVessel:
+    """``python -m mock_devices`` in a child process, talked to through its ptys exactly as real ports."""
+
+    def __init__(self, profile: str, mission: str, speed: float, wiring: str | None, extra: list[str]) -> None:
+        self.dir = Path(tempfile.mkdtemp(prefix="asvops-mock-"))
+        self.ports_file = self.dir / "ports.json"
+        cmd = [sys.executable, "-m", "mock_devices", "--profile", profile, "--mission", mission,
+               "--ports-file", str(self.ports_file), "--speed", repr(speed), "--exit-with-parent", *extra]
+        if wiring:
+            cmd += ["--wiring", wiring]
+        self.log = open(self.dir / "mock.log", "wb")
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT,
+                                     start_new_session=True)
+
+    def ports(self, timeout: float = 30.0) -> dict:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise AsvopsError(f"the mock vessel exited with code {self.proc.returncode}: {self.tail()}")
+            if self.ports_file.exists():
+                try:
+                    return json.loads(self.ports_file.read_text())
+                except (OSError, json.JSONDecodeError):
+                    pass
+            time.sleep(0.05)
+        raise AsvopsError(f"the mock vessel did not publish its ports within {timeout:g} s: {self.tail()}")
+
+    def tail(self) -> str:
+        try:
+            return (self.dir / "mock.log").read_text(errors="replace")[-800:]
+        except OSError:
+            return ""
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.log.close()
+
+
+def _dashboard(s: Status) -> Table:
+    t = Table(title=f"asvops run: {s.phase}   t = {s.t:7.1f} s", show_header=False, expand=False)
+    t.add_column("", style="bold")
+    t.add_column("")
+    if s.hold:
+        t.add_row("[red]THRUST ZERO[/]", f"[red]{s.hold}[/]")
+    if s.pose:
+        t.add_row("position", f"N {s.pose[0]:8.2f} m   E {s.pose[1]:8.2f} m   ψ {math.degrees(s.pose[2]):6.1f}°")
+    if s.error:
+        t.add_row("error", f"N {s.error[0]:+7.2f} m   E {s.error[1]:+7.2f} m   ψ {math.degrees(s.error[2]):+6.1f}°")
+    if s.tau_net:
+        mag = math.sqrt(sum(x * x for x in s.tau_net))
+        t.add_row("τ_net", f"({s.tau_net[0]:+.1f}, {s.tau_net[1]:+.1f}, {s.tau_net[2]:+.1f})  "
+                  f"|τ_net| {mag:.1f} / τ̄_net {s.tau_bar_net:.1f}")
+    for i, (tau, tmax) in enumerate(zip(s.tau, s.tau_max)):
+        width = 30
+        n = int(round(width * min(1.0, tau / tmax))) if tmax > 0 else 0
+        t.add_row(f"thruster {i + 1}", f"[green]{'█' * n}[/]{'·' * (width - n)} {tau:6.1f} N")
+    if s.d_hat:
+        t.add_row("d̂", " ".join(f"{x:.2f}" for x in s.d_hat))
+    age = "—" if s.gps_age is None else f"{s.gps_age:.1f} s"
+    cage = "—" if s.compass_age is None else f"{s.compass_age:.2f} s"
+    t.add_row("GPS", f"{s.gps}  age {age}")
+    t.add_row("compass", f"age {cage}")
+    alloc = "—" if s.alloc_us is None else f"{s.alloc_us:.0f} µs"
+    t.add_row("loop", f"allocation {alloc}, step {s.step_us:.0f} µs, jitter {s.jitter_ms:.2f} ms, missed {s.missed}")
+    t.add_row("faults", "; ".join(s.faults) if s.faults else "none")
+    t.add_row("recording", f"{s.recording} ({s.recording_bytes / 1e6:.2f} MB)")
+    return t
+
+
+def _plain(s: Status) -> str:
+    e = s.error or (math.nan, math.nan, math.nan)
+    hold = f" HOLD: {s.hold}" if s.hold else ""
+    return (f"t={s.t:7.1f}s {s.phase:<28} err N {e[0]:+.2f} E {e[1]:+.2f} m ψ {math.degrees(e[2]):+.1f}° "
+            f"max τ {max(s.tau, default=0.0):.1f} N{hold}")
+
+
+@app.command("mission")
+def mission(
+    mission_name: str = typer.Argument(..., metavar="MISSION", help="A mission file, or a shipped mission (mill-creek, paper-sim-move, tank-setpoint)."),
+    profile: str | None = typer.Option(None, "--profile", help="Use this vessel profile instead of the mission's."),
+    mock: bool = typer.Option(False, "--mock", help="Run on the built-in mock vessel behind virtual serial ports."),
+    speed: float = typer.Option(1.0, "--speed", help="Mock only: run the vessel and the loop this many times faster."),
+    log_dir: Path = typer.Option(DEFAULT_LOG_DIR, "--log-dir", help="Folder for the MCAP recording."),
+    no_dashboard: bool = typer.Option(False, "--no-dashboard", help="Plain periodic lines instead of the live dashboard."),
+    yes: bool = typer.Option(False, "--yes", help="Do not ask for confirmation before starting on real hardware."),
+    wiring: str | None = typer.Option(None, "--wiring", help="Motor wiring: roboteq or rabbit (default: the profile's)."),
+    method: str = typer.Option("feasible", "--method", help="Trajectory planner: feasible or paper."),
+    mock_arg: list[str] = typer.Option([], "--mock-arg", help="Extra argument for the mock vessel (repeatable), e.g. --mock-arg=--fault=30:gps_dropout:5."),
+    as_json: bool = typer.Option(False, "--json", help="Print the final summary as one JSON object."),
+) -> None:
+    """Run MISSION: pre-flight checks, then the control loop until the mission ends or it is stopped."""
+    m = load_mission(mission_name)
+    prof = load_profile(profile) if profile else m.profile()
+    if speed <= 0 or not math.isfinite(speed) or speed > 100:
+        raise typer.BadParameter(f"expected a speed in (0, 100], got {speed}", param_hint="--speed")
+    if speed != 1.0 and not mock:
+        raise typer.BadParameter("--speed only applies to the mock vessel (--mock)", param_hint="--speed")
+    if wiring not in (None, "roboteq", "rabbit"):
+        raise typer.BadParameter(f"expected roboteq or rabbit, got {wiring!r}", param_hint="--wiring")
+    if method not in ("feasible", "paper"):
+        raise typer.BadParameter(f"expected feasible or paper, got {method!r}", param_hint="--method")
+    from asvops.recording.writer import open_in_log_dir, run_file_name
+
+    log_file = open_in_log_dir(log_dir, run_file_name(datetime.now(timezone.utc), m.name))
+    log_path = Path(log_file.name)
+    vessel = None
+    try:
+        if mock:
+            vessel = MockVessel(str(prof.source), str(m.source), speed, wiring, list(mock_arg))
+            paths = vessel.ports()
+            kind = "rabbit" if "rabbit" in paths else "roboteq"
+            motors = (paths["rabbit"],) if kind == "rabbit" else tuple(paths["roboteq"])
+            ports = Ports(paths["gps"], paths["compass"], motors, kind)
+        else:
+            ports = Ports.from_profile(prof, wiring)
+        live = None
+        tty = sys.stdout.isatty() and not no_dashboard and not as_json
+        last_plain = [0.0]
+
+        def progress(stage: str, detail: str, ok: bool) -> None:
+            (out if not as_json else err).print(f"[{'green' if ok else 'red'}]{'✓' if ok else '✗'}[/] {stage:<10} {detail}")
+
+        def status(s: Status) -> None:
+            if live is not None:
+                live.update(_dashboard(s))
+            elif not as_json and time.monotonic() - last_plain[0] >= 2.0:
+                last_plain[0] = time.monotonic()
+                out.print(_plain(s), soft_wrap=True)
+
+        def confirm(question: str) -> bool:
+            if yes:
+                return True
+            if not sys.stdin.isatty():
+                raise AsvopsError("refusing to start real hardware without a terminal to confirm on; pass --yes")
+            return typer.confirm(question)
+
+        run = MissionRun(RunConfig(mission=m, profile=prof, ports=ports, log_path=log_path, log_file=log_file,
+                                   mock=mock, speed=speed,
+                                   method=method), on_progress=progress, on_status=status, confirm=confirm)
+        previous = {}
+        for sig, code, name in ((signal.SIGINT, EXIT_SIGINT, "SIGINT"), (signal.SIGTERM, EXIT_SIGTERM, "SIGTERM")):
+            previous[sig] = signal.signal(sig, lambda *_a, c=code, n=name: run.request_stop(f"stopped by {n}", c))
+        try:
+            if tty:
+                with Live(_dashboard(run.status), console=out, refresh_per_second=4, transient=False) as lv:
+                    live = lv
+                    summary = run.execute()
+            else:
+                summary = run.execute()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    finally:
+        if vessel is not None:
+            vessel.close()
+    report = summary.__dict__
+    if as_json:
+        print_json(report)
+    else:
+        table = Table(title=f"{m.name}: {summary.reason}")
+        table.add_column("")
+        for axis in ("north (m)", "east (m)", "heading (°)"):
+            table.add_column(axis, justify="right")
+        for label, row in (("max |error|", summary.max_abs_error), ("RMS error", summary.rms_error),
+                           ("final |error|", summary.final_abs_error or {})):
+            table.add_row(label, *(("—" if row.get(a) is None else f"{row[a]:.3f}") for a in ("north", "east", "heading")))
+        out.print(table)
+        out.print(f"duration {summary.duration_s:.1f} s, {summary.cycles} cycles, {summary.missed_cycles} missed, "
+                  f"saturated {100 * summary.saturated_fraction:.1f} %, thrust held {100 * summary.hold_fraction:.1f} %")
+        out.print(f"faults: {'; '.join(summary.faults) if summary.faults else 'none'}")
+        out.print(f"recording: {summary.recording} ({summary.recording_bytes / 1e6:.2f} MB)")
+    raise typer.Exit(summary.exit_code)

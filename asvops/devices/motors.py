@@ -1,0 +1,147 @@
+"""One small interface over the two ways of driving thrusters: AX3500s directly, or the hub.
+
+The loop calls :meth:`Motors.command` with newtons once per cycle (it never blocks: the drivers' own threads
+do the serial I/O), reads :meth:`Motors.faults` and drains :meth:`Motors.events`; :meth:`Motors.stop_all`
+zeroes every thruster at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+
+from asvops.devices.port import Tap, tapped_opener
+from asvops.devices.rabbit import RabbitHub
+from asvops.devices.roboteq import AX3500, MotorBank, ThrusterWiring
+from asvops.devices.thrust_map import ThrustMap
+from asvops.errors import DeviceError
+
+
+@dataclass(frozen=True)
+class MotorEvent:
+    time: float  # monotonic, the drivers' clock
+    device: str
+    kind: str
+    detail: str
+
+
+class Motors(Protocol):
+    n: int
+    kind: str
+
+    def command(self, thrust_n: np.ndarray) -> np.ndarray: ...
+    def stop_all(self, wait: float = 0.2) -> bool: ...
+    def faults(self) -> tuple[bool, ...]: ...
+    def events(self) -> list[MotorEvent]: ...
+    def close(self) -> None: ...
+
+
+class RoboteqMotors:
+    """Thrusters on AX3500s: commands are counts 0..127 in each thruster's forward letter."""
+
+    kind = "roboteq"
+
+    def __init__(self, bank: MotorBank) -> None:
+        self.bank = bank
+        self.n = bank.n
+
+    def command(self, thrust_n: np.ndarray) -> np.ndarray:
+        return self.bank.command(thrust_n)
+
+    def stop_all(self, wait: float = 0.2) -> bool:
+        return self.bank.stop_all(wait)
+
+    def faults(self) -> tuple[bool, ...]:
+        return self.bank.faults()
+
+    def events(self) -> list[MotorEvent]:
+        return [MotorEvent(e.time, ctl.name, e.kind, e.detail) for ctl in self.bank.controllers for e in ctl.events()]
+
+    def close(self) -> None:
+        self.bank.close()
+
+
+class HubMotors:
+    """Thrusters behind the hub: one frame per cycle, commands in per-mille of full thrust."""
+
+    kind = "rabbit"
+
+    def __init__(self, hub: RabbitHub, maps: Sequence[ThrustMap]) -> None:
+        self.hub = hub
+        self.maps = tuple(maps)
+        self.n = hub.n
+
+    def command(self, thrust_n: np.ndarray) -> np.ndarray:
+        permille = np.array([m.permille_for(x) for m, x in zip(self.maps, thrust_n)], dtype=np.int64)
+        self.hub.send(permille)
+        return permille
+
+    def stop_all(self, wait: float = 0.2) -> bool:
+        return self.hub.stop_all(wait)
+
+    def faults(self) -> tuple[bool, ...]:
+        status = self.hub.status
+        if status.sent > 0 and not status.responding:
+            return (True,) * self.n  # the hub itself is gone: no thruster can be trusted
+        return status.faulty
+
+    def events(self) -> list[MotorEvent]:
+        return [MotorEvent(e.time, self.hub.name, e.kind, e.detail) for e in self.hub.events()]
+
+    def close(self) -> None:
+        self.hub.close()
+
+
+def thrust_maps(thrusters: Sequence) -> tuple[ThrustMap, ...]:
+    """Each profile thruster's map: its measured curve, or thrust proportional to duty."""
+    maps = []
+    for t in thrusters:
+        if t.curve is None:
+            maps.append(ThrustMap.linear(t.tau_max_n))
+        else:
+            maps.append(ThrustMap(np.array(t.curve.duty), np.array(t.curve.thrust_n), t.curve.deadband_n))
+    return tuple(maps)
+
+
+def open_motors(profile, kind: str, urls: Sequence[str], *, tap_for: Callable[[str], Tap | None] = lambda name: None,
+                time_scale: float = 1.0) -> Motors:
+    """Open the profile's thrusters as wired by ``kind`` ("roboteq": one URL per AX3500; "rabbit": one URL).
+
+    ``time_scale`` > 1 (a mock vessel running K× faster) shortens the keep-alive so the controllers' 1 s
+    watchdog, which then lasts 1/K s of wall time, still never trips. ``tap_for(name)`` gives each port's
+    raw-byte tap for the recording.
+    """
+    maps = thrust_maps(profile.thrusters)
+    if kind == "roboteq":
+        wiring = [ThrusterWiring(t.controller, t.channel, t.forward_upper) for t in profile.thrusters]
+        ports = profile.devices.roboteq
+        controllers = []
+        try:
+            for i, url in enumerate(urls):
+                port = ports[i] if i < len(ports) else None
+                name = f"roboteq{i}"
+                settings = {} if port is None else dict(baudrate=port.baudrate, bytesize=port.bytesize,
+                                                        parity=port.parity, stopbits=port.stopbits)
+                ctl = AX3500(url, name=name, keepalive_period=min(0.25, 0.25 / time_scale),
+                             opener=tapped_opener(tap_for(name)), **settings)
+                controllers.append(ctl)
+                ctl.enter_serial_mode()
+            bank = MotorBank(controllers, wiring, maps)
+            bank.start()
+        except BaseException:
+            for ctl in controllers:
+                ctl.close(stop_motors=False)
+            raise
+        return RoboteqMotors(bank)
+    if kind == "rabbit":
+        if len(urls) != 1:
+            raise DeviceError(f"the hub is one port, got {len(urls)}: {list(urls)}")
+        port = profile.devices.rabbit
+        settings = {} if port is None else dict(baudrate=port.baudrate, bytesize=port.bytesize, parity=port.parity,
+                                                stopbits=port.stopbits)
+        hub = RabbitHub(urls[0], len(profile.thrusters), name="rabbit", opener=tapped_opener(tap_for("rabbit")),
+                        **settings)
+        return HubMotors(hub, maps)
+    raise DeviceError(f"unknown motor wiring {kind!r}; expected roboteq or rabbit")

@@ -1,0 +1,539 @@
+"""``run mission``: pre-flight, the real-time loop from serial sensors to thruster commands, the safe stop.
+
+Threads: one reader per sensor port (the drivers), one writer per motor controller (the drivers), the
+recorder's writer, and this loop on the calling thread, on a monotonic deadline schedule (tick k at
+t0 + k·T, never drifting; a tick that is already past is skipped and counted as missed). The loop never waits
+on the recorder or on a port: it drains what the readers queued, runs the pure step, hands the command to
+the motor drivers and the records to the recorder.
+
+Safety: whenever the step holds (stale or bad inputs), an external reason holds (a streak of overruns, a
+motor fault), or the run stops for any reason, every thruster gets zero in that same cycle, and an event
+says why. Ctrl-C / SIGTERM go through :meth:`MissionRun.request_stop`, which wakes the loop at once.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from asvops import __version__
+from asvops.core.model import wrap_angle
+from asvops.core.thrusters import positively_spans
+from asvops.devices.compass import CompassDriver
+from asvops.devices.gps import GpsDriver
+from asvops.devices.motors import Motors, open_motors
+from asvops.devices.nmea import Fix as NmeaFix
+from asvops.devices.nmea import Heading as NmeaHeading
+from asvops.devices.port import Received
+from asvops.errors import AsvopsError, DeviceError
+from asvops.geo import LocalFrame
+from asvops.profiles import Mission, Profile
+from asvops.runtime import records
+from asvops.runtime.clock import LoopClock
+from asvops.runtime.config import plan_mission, step_params
+from asvops.runtime.intake import heading_fix, position_fix
+from asvops.runtime.step import Inputs, StepOutput, initial_step_state, step
+
+log = logging.getLogger(__name__)
+
+EXIT_COMPLETED = 0
+EXIT_ABORTED = 1  # the loop stopped the vessel itself: geofence, time limit, motor fault, recording failure
+EXIT_PREFLIGHT = 3  # a device did not answer as it must before the start
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
+
+
+@dataclass(frozen=True)
+class Ports:
+    """Where the devices are: the profile's URLs, or a mock vessel's ptys."""
+
+    gps: str
+    compass: str
+    motors: tuple[str, ...]
+    wiring: str  # "roboteq" or "rabbit"
+
+    @classmethod
+    def from_profile(cls, profile: Profile, wiring: str | None = None) -> "Ports":
+        d = profile.devices
+        kind = wiring or d.motors
+        if kind == "rabbit":
+            if d.rabbit is None:
+                raise AsvopsError(f"{profile.source}: no [devices.rabbit] port for the hub wiring")
+            motors = (d.rabbit.url,)
+        else:
+            motors = tuple(p.url for p in d.roboteq)
+        return cls(d.gps.url, d.compass.url, motors, kind)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    mission: Mission
+    profile: Profile
+    ports: Ports
+    log_path: Path
+    log_file: object | None = None  # an already opened file for the recording (see open_in_log_dir)
+    mock: bool = False
+    speed: float = 1.0  # mock only: the vessel and the loop run K× faster on one scaled clock
+    method: str = "feasible"
+    preflight_timeout_s: float = 20.0  # clock seconds for the GPS and compass checks
+    recorder_factory: Callable[..., object] | None = None  # None: the MCAP recorder
+
+
+@dataclass
+class Status:
+    """A snapshot for the dashboard (the CLI draws it; the library never prints)."""
+
+    t: float = 0.0
+    phase: str = "pre-flight"
+    hold: str | None = None
+    pose: tuple[float, float, float] | None = None
+    error: tuple[float, float, float] | None = None
+    tau_net: tuple[float, float, float] | None = None
+    tau_bar_net: float = 0.0
+    tau: tuple[float, ...] = ()
+    tau_max: tuple[float, ...] = ()
+    d_hat: tuple[float, ...] = ()
+    gps: str = ""
+    gps_age: float | None = None
+    compass_age: float | None = None
+    alloc_us: float | None = None
+    jitter_ms: float = 0.0
+    step_us: float = 0.0
+    missed: int = 0
+    faults: list[str] = field(default_factory=list)
+    recording: str = ""
+    recording_bytes: int = 0
+
+
+@dataclass
+class RunSummary:
+    exit_code: int
+    reason: str
+    duration_s: float
+    cycles: int
+    missed_cycles: int
+    max_abs_error: dict
+    rms_error: dict
+    final_abs_error: dict | None
+    saturated_fraction: float
+    hold_fraction: float
+    faults: list[str]
+    recording: str
+    recording_bytes: int
+    within_tolerance: bool | None
+
+
+class MissionRun:
+    """One run of a mission. ``on_progress(step, detail, ok)`` reports pre-flight steps; ``on_status`` gets a
+    :class:`Status` a few times a second; ``confirm(question)`` (hardware only) may refuse the start."""
+
+    def __init__(self, config: RunConfig, *, on_progress: Callable[[str, str, bool], None] = lambda *a: None,
+                 on_status: Callable[[Status], None] = lambda s: None,
+                 confirm: Callable[[str], bool] | None = None, status_period_s: float = 0.25) -> None:
+        self.config = config
+        self.on_progress = on_progress
+        self.on_status = on_status
+        self.confirm = confirm
+        self.status_period_s = status_period_s
+        self.clock = LoopClock(config.speed)
+        self._stop = threading.Event()
+        self._stop_reason: tuple[str, int] | None = None
+        self.gps: GpsDriver | None = None
+        self.compass: CompassDriver | None = None
+        self.motors: Motors | None = None
+        self.recorder = None
+        self.status = Status(tau_bar_net=config.profile.tau_bar_net,
+                             tau_max=tuple(config.profile.tau_max.tolist()))
+        self.frame: LocalFrame | None = None
+        self._epoch_ns = time.time_ns()
+
+    # -- control from outside (signal handlers) --------------------------------------------------------------
+    def request_stop(self, reason: str, exit_code: int) -> None:
+        """Stop as soon as possible: the loop wakes, zeroes every thruster and closes the recording."""
+        if self._stop_reason is None:
+            self._stop_reason = (reason, exit_code)
+        self._stop.set()
+        motors = self.motors
+        if motors is not None:  # do not wait for the loop to wake: zero now
+            try:
+                motors.command(np.zeros(motors.n))
+            except Exception:
+                pass
+
+    # -- time ------------------------------------------------------------------------------------------------
+    def _ns(self, t: float) -> int:
+        """A clock time as the recording's log time (ns since the epoch, on the run's scaled clock)."""
+        return self._epoch_ns + int(round(t * 1e9))
+
+    def _write(self, topic: str, t: float, message: dict) -> None:
+        if self.recorder is not None:
+            self.recorder.write(topic, self._ns(t), message)
+
+    def _tap(self, device: str):
+        def tap(direction: str, data: bytes) -> None:
+            self._write(records.raw_topic(device, direction), self.clock.now(),
+                        records.raw_bytes(device, direction, self.clock.now(), data))
+        return tap
+
+    def _event(self, level: str, text: str, t: float | None = None) -> None:
+        t = self.clock.now() if t is None else t
+        (log.warning if level in ("warning", "error") else log.info)("%s", text)
+        self._write(records.EVENTS, t, records.event(self._ns(t), level, text))
+
+    # -- the run ---------------------------------------------------------------------------------------------
+    def execute(self) -> RunSummary:
+        cfg = self.config
+        from asvops.recording.writer import Recorder
+
+        factory = cfg.recorder_factory or Recorder
+        start_utc = datetime.now(timezone.utc)
+        attachments = []
+        for path, media in ((cfg.profile.source, "application/toml"), (cfg.mission.source, "application/toml")):
+            try:
+                attachments.append((Path(path).name, Path(path).read_bytes(), media))
+            except OSError:
+                pass
+        o = cfg.mission.origin
+        metadata = {"asvops_version": __version__, "mission": cfg.mission.name, "profile": cfg.profile.name,
+                    "origin": "first_fix" if o.first_fix else f"{o.lat!r},{o.lon!r}",
+                    "start_time": start_utc.isoformat(), "mode": "mock" if cfg.mock else "hardware",
+                    "speed": repr(cfg.speed), "wiring": cfg.ports.wiring, "rate_hz": repr(cfg.profile.rate_hz)}
+        self.recorder = factory(cfg.log_file if cfg.log_file is not None else cfg.log_path, metadata=metadata,
+                                attachments=attachments)
+        self.status.recording = str(cfg.log_path)
+        try:
+            try:
+                reference_args = self._preflight()
+            except (DeviceError, AsvopsError) as exc:
+                self._event("error", f"pre-flight failed: {exc}")
+                self._stop_everything()
+                return self._finish(EXIT_PREFLIGHT, f"pre-flight failed: {exc}", [], 0, 0)
+            if self._stop.is_set():
+                reason, code = self._stop_reason or ("stopped", EXIT_SIGINT)
+                self._stop_everything()
+                return self._finish(code, reason, [], 0, 0)
+            return self._loop(*reference_args)
+        except BaseException as exc:  # the vessel must be stopped whatever went wrong
+            self._event("error", f"internal error, thrusters stopped: {exc!r}")
+            self._stop_everything()
+            raise
+        finally:
+            self._close_devices()
+
+    def _preflight(self):
+        cfg, prof = self.config, self.config.profile
+        dev = prof.devices
+        timeout = cfg.preflight_timeout_s
+        progress = self.on_progress
+
+        def queue_size() -> int:
+            return 4096
+
+        self.gps = GpsDriver(cfg.ports.gps, baudrate=dev.gps.baudrate, bytesize=dev.gps.bytesize,
+                             parity=dev.gps.parity, stopbits=dev.gps.stopbits, name="gps",
+                             require_checksum=dev.gps_require_checksum, clock=self.clock.now,
+                             queue_size=queue_size(), tap=self._tap("gps"), reconnect_interval=0.5)
+        self.compass = CompassDriver(cfg.ports.compass, baudrate=dev.compass.baudrate, bytesize=dev.compass.bytesize,
+                                     parity=dev.compass.parity, stopbits=dev.compass.stopbits, name="compass",
+                                     clock=self.clock.now, queue_size=queue_size(), tap=self._tap("compass"),
+                                     reconnect_interval=0.5)
+        self.gps.start()
+        self.compass.start()
+        progress("ports", f"GPS {cfg.ports.gps}, compass {cfg.ports.compass}", True)
+        self.motors = open_motors(prof, cfg.ports.wiring, cfg.ports.motors, tap_for=self._tap,
+                                  time_scale=cfg.speed)
+        if not self.motors.stop_all(wait=max(0.2, 1.0 / cfg.speed)):
+            raise DeviceError(f"the motor controllers ({cfg.ports.wiring}: {', '.join(cfg.ports.motors)}) did not "
+                              "acknowledge a zero command")
+        progress("motors", f"{cfg.ports.wiring}: {len(cfg.ports.motors)} port(s) echo and acknowledge", True)
+
+        # the GPS: fixes of the required quality at the expected rate
+        req = prof.safety
+        t0 = self.clock.now()
+        good: list[tuple[float, NmeaFix]] = []
+        window = max(3.0 / dev.gps_rate_hz, 2.0)
+        while self.clock.now() - t0 < timeout and not self._stop.is_set():
+            for item in self._drain(self.gps):
+                m = item.message
+                if isinstance(m, NmeaFix) and not m.repeat and m.has_fix and m.quality >= req.min_fix_quality \
+                        and (m.satellites is None or m.satellites >= req.min_satellites) \
+                        and (m.hdop is None or m.hdop <= req.max_hdop):
+                    good.append((item.time, m))
+            recent = [g for g in good if g[0] >= self.clock.now() - window]
+            if len(recent) >= 3 and self.clock.now() - t0 >= window:
+                break
+            self._stop.wait(self.clock.wall(0.05))
+        recent = [g for g in good if g[0] >= self.clock.now() - window]
+        if self._stop.is_set():
+            return None
+        rate = (len(recent) - 1) / (recent[-1][0] - recent[0][0]) if len(recent) >= 2 and recent[-1][0] > recent[0][0] else 0.0
+        if len(recent) < 3 or rate < 0.5 * dev.gps_rate_hz:
+            counts = self.gps.counts
+            raise DeviceError(f"GPS on {cfg.ports.gps}: {len(recent)} good fixes in {window:.1f} s ({rate:.2f}/s; "
+                              f"expected {dev.gps_rate_hz:g}/s with quality >= {req.min_fix_quality}, "
+                              f">= {req.min_satellites} satellites, HDOP <= {req.max_hdop:g}); reader counts {counts}")
+        last = recent[-1][1]
+        progress("gps", f"{rate:.1f} fixes/s, quality {last.quality}, {last.satellites} satellites, HDOP {last.hdop}", True)
+
+        # the compass: fresh
+        sample = self.compass.latest()
+        deadline = self.clock.now() + max(2.0, 3.0 / dev.compass_rate_hz)
+        while (sample is None or sample.age > req.max_heading_age_s) and self.clock.now() < deadline:
+            self._stop.wait(self.clock.wall(0.05))
+            sample = self.compass.latest()
+        if sample is None or sample.age > req.max_heading_age_s:
+            raise DeviceError(f"compass on {cfg.ports.compass}: no heading newer than {req.max_heading_age_s:g} s")
+        progress("compass", f"{sample.value.degrees:.1f}° {sample.value.reference}, {sample.age:.2f} s old", True)
+
+        if not positively_spans(prof.B, prof.tau_max):
+            raise AsvopsError("the thrusters do not positively span R³")
+        progress("thrusters", f"positively span R³, τ̄_net = {prof.tau_bar_net:.1f} N", True)
+
+        # the origin and the frame, then the plan from the measured pose (Remark 4.9)
+        m = cfg.mission
+        if m.origin.first_fix:
+            self.frame = m.frame(last.lat, last.lon)
+        else:
+            self.frame = m.frame()
+        n, e = self.frame.to_ned(last.lat, last.lon)
+        psi = self.frame.heading(float(sample.value.degrees), sample.value.reference)
+        start = np.array([float(n), float(e), psi])
+        reference = plan_mission(prof, m.waypoints_ned(self.frame), [w.hold_s for w in m.waypoints], start,
+                                 cfg.method)
+        progress("plan", f"{len(reference.legs)} legs, {reference.duration:.0f} s, from ({start[0]:.1f} m, "
+                 f"{start[1]:.1f} m, {math.degrees(start[2]):.0f}°)", True)
+        if not cfg.mock and self.confirm is not None:
+            if not self.confirm(f"Start {m.name} on the water with {prof.name}?"):
+                raise AsvopsError("start not confirmed")
+        return reference, start
+
+    def _drain(self, device) -> list[Received]:
+        out = []
+        q = device.queue
+        while True:
+            try:
+                item = q.get_nowait()
+            except queue.Empty:
+                return out
+            if isinstance(item, Received):
+                out.append(item)
+
+    def _loop(self, reference, start) -> RunSummary:
+        cfg, prof = self.config, self.config.profile
+        period = 1.0 / prof.rate_hz
+        t_start = self.clock.now()
+        params = step_params(prof, cfg.mission, reference, t_start)
+        state = initial_step_state(params, np.minimum(prof.drag, prof.drag_bound))
+        frame = self.frame
+        arm = prof.devices.lever_arm_m
+        self._write(records.PLAN, t_start, records.plan(t_start, start.tolist(), cfg.method,
+                                                         frame.lat0, frame.lon0, frame.north, frame.declination_deg,
+                                                         reference.duration))
+        self._event("info", f"mission {cfg.mission.name} started: {len(reference.legs)} legs, "
+                    f"{reference.duration:.0f} s planned")
+        errors: list[np.ndarray] = []
+        saturated = held = cycles = missed = overrun_streak = 0
+        last_psi: float | None = start[2]
+        last_fix_info = ""
+        faults: list[str] = []
+        last_status = -math.inf
+        k = 0
+        exit_code, reason = EXIT_COMPLETED, "mission complete"
+        zero = np.zeros(prof.B.shape[1])
+        while True:
+            tick = t_start + k * period
+            if self.clock.wait_until(tick, self._stop):
+                break
+            wall_start = self.clock.now()
+            jitter = wall_start - tick
+            # measurements since the last tick
+            fixes, headings = [], []
+            for item in self._drain(self.gps):
+                msg = item.message
+                if isinstance(msg, NmeaFix) and not msg.repeat:
+                    fix = position_fix(frame, msg, item.time, last_psi, arm)
+                    fixes.append(fix)
+                    self._record_fix(item.time, msg)
+                    last_fix_info = f"q{msg.quality} {msg.satellites} sats HDOP {msg.hdop}"
+            for item in self._drain(self.compass):
+                msg = item.message
+                if isinstance(msg, NmeaHeading):
+                    h = heading_fix(frame, msg, item.time)
+                    headings.append(h)
+                    last_psi = h.psi
+                    self._write(records.HEADING, item.time, records.heading(item.time, msg.degrees, msg.reference, h.psi))
+            hold = None
+            motor_faults = self.motors.faults()
+            if any(motor_faults):
+                names = [prof.thrusters[i].name for i, f in enumerate(motor_faults) if f]
+                text = f"motor controller fault: thrusters {', '.join(names)} not answering"
+                if text not in faults:
+                    faults.append(text)
+                exit_code, reason = EXIT_ABORTED, text
+                self._event("error", f"abort: {text}", tick)
+                self.motors.stop_all(wait=0.0)
+                break
+            if overrun_streak >= prof.safety.overrun_streak:
+                hold = f"{overrun_streak} loop overruns in a row"
+            if self.recorder is not None and getattr(self.recorder, "failed", False):
+                exit_code, reason = EXIT_ABORTED, f"recording failed: {self.recorder.error}"
+                self.motors.stop_all(wait=0.0)
+                self._event("error", f"abort: {reason}", tick)
+                break
+            inputs = Inputs(tuple(fixes), tuple(headings), hold)
+            t0 = time.perf_counter()
+            state, out = step(params, state, inputs, tick)
+            step_s = time.perf_counter() - t0
+            tau = out.tau if out.abort is None else zero
+            commands = self.motors.command(tau)
+            self._record_tick(k, tick, wall_start, inputs, out, tau, commands, step_s, jitter, overrun_streak > 0)
+            for level, text in out.events:
+                self._event(level, text, tick)
+                if level != "info" and text not in faults and "rejected" not in text:
+                    faults.append(text)
+            for ev in self.motors.events():
+                self._write(records.MOTOR_ACK, tick, records.motor_ack(tick, ev.device, ev.kind, ev.detail))
+            cycles += 1
+            held += out.hold is not None
+            if out.allocation is not None and np.any(out.allocation.saturated):
+                saturated += 1
+            if out.estimate is not None:
+                e = out.estimate.p - out.reference.p_d
+                e[2] = wrap_angle(float(e[2]))
+                errors.append(e)
+            if out.abort is not None:
+                exit_code, reason = EXIT_ABORTED, out.abort
+                self.motors.stop_all(wait=0.0)
+                break
+            if out.phase.kind == "done":
+                break
+            # timing: an overrun is a cycle whose work ran past the next tick
+            done = self.clock.now()
+            if done > tick + period:
+                overrun_streak += 1
+                skipped = int((done - tick) // period)
+                missed += skipped
+                k += skipped
+            else:
+                overrun_streak = 0
+            if done - last_status >= self.status_period_s * cfg.speed:
+                last_status = done
+                self._update_status(out, last_fix_info, jitter, step_s, missed, faults)
+                self.on_status(self.status)
+            k += 1
+        if self._stop.is_set() and self._stop_reason is not None:
+            reason, exit_code = self._stop_reason
+        self._stop_everything()
+        self._event("info" if exit_code == 0 else "warning", f"run ended: {reason}")
+        return self._finish(exit_code, reason, errors, cycles, missed, saturated, held, faults)
+
+    def _record_fix(self, t: float, fix: NmeaFix) -> None:
+        self._write(records.GPS_DETAIL, t, records.gps_detail(t, fix))
+        if fix.has_fix:
+            sigma = (fix.hdop or 1.0) * self.config.profile.estimation.sigma_pos_m
+            self._write(records.LOCATION_FIX, t, records.location_fix(self._ns(t), fix, sigma))
+
+    def _record_tick(self, index: int, tick: float, started: float, inputs: Inputs, out: StepOutput,
+                     tau: np.ndarray, commands: np.ndarray, step_s: float, jitter: float, overrun: bool) -> None:
+        w = self._write
+        w(records.INPUTS, tick, records.step_inputs(tick, inputs))
+        if out.estimate is not None:
+            w(records.ESTIMATE, tick, records.estimate(out.estimate))
+            w(records.POSE, tick, records.pose(self._ns(tick), out.estimate.p))
+        w(records.REFERENCE, tick, records.reference(out.reference, out.phase))
+        if out.control is not None:
+            w(records.TRACKING, tick, records.tracking(tick, out.control, out.hold))
+        if out.allocation is not None:
+            w(records.ALLOCATION, tick, records.allocation(tick, out.allocation))
+        w(records.COMMAND, tick, records.motor_command(tick, tau, commands, self.config.ports.wiring, index))
+        w(records.TIMING, tick, records.timing(index, tick, started, step_s, jitter, overrun))
+
+    def _update_status(self, out: StepOutput, gps_info: str, jitter: float, step_s: float, missed: int,
+                       faults: list[str]) -> None:
+        s = self.status
+        s.t = out.t
+        ph = out.phase
+        s.phase = ph.text
+        s.hold = out.hold
+        if out.estimate is not None:
+            p = out.estimate.p
+            s.pose = (float(p[0]), float(p[1]), float(p[2]))
+            e = p - out.reference.p_d
+            s.error = (float(e[0]), float(e[1]), wrap_angle(float(e[2])))
+            s.gps_age = out.estimate.position_age
+            s.compass_age = out.estimate.heading_age
+        if out.control is not None:
+            s.tau_net = tuple(out.control.tau_net.tolist())
+            s.d_hat = tuple(out.control.d_hat.tolist())
+        if out.allocation is not None:
+            s.alloc_us = out.allocation.solve_time_s * 1e6
+        s.tau = tuple(out.tau.tolist())
+        s.gps = gps_info
+        s.jitter_ms = jitter / self.config.speed * 1e3
+        s.step_us = step_s * 1e6
+        s.missed = missed
+        s.faults = list(faults[-5:])
+        if self.recorder is not None:
+            try:
+                s.recording_bytes = int(self.recorder.size_bytes())
+            except Exception:
+                pass
+
+    def _stop_everything(self) -> None:
+        motors = self.motors
+        if motors is not None:
+            try:
+                motors.stop_all(wait=max(0.2, 1.0 / self.config.speed))
+            except Exception as exc:
+                log.error("stopping the motors failed: %s", exc)
+
+    def _close_devices(self) -> None:
+        for dev in (self.gps, self.compass):
+            if dev is not None:
+                try:
+                    dev.close()
+                except Exception:
+                    pass
+        if self.motors is not None:
+            try:
+                self.motors.close()
+            except Exception:
+                pass
+
+    def _finish(self, exit_code: int, reason: str, errors: list, cycles: int, missed: int, saturated: int = 0,
+                held: int = 0, faults: list | None = None) -> RunSummary:
+        axes = ("north", "east", "heading")
+        scale = (1.0, 1.0, 180.0 / math.pi)
+        if errors:
+            e = np.array(errors)
+            max_err = {a: float(np.max(np.abs(e[:, i]))) * scale[i] for i, a in enumerate(axes)}
+            rms = {a: float(np.sqrt(np.mean(e[:, i] ** 2))) * scale[i] for i, a in enumerate(axes)}
+            final = {a: float(abs(e[-1, i])) * scale[i] for i, a in enumerate(axes)}
+            m = self.config.mission
+            within = bool(math.hypot(e[-1, 0], e[-1, 1]) <= m.tolerance_m and final["heading"] <= m.tolerance_deg)
+        else:
+            max_err = rms = {a: None for a in axes}
+            final, within = None, None
+        period = 1.0 / self.config.profile.rate_hz
+        summary = RunSummary(exit_code=exit_code, reason=reason, duration_s=cycles * period, cycles=cycles,
+                             missed_cycles=missed, max_abs_error=max_err, rms_error=rms, final_abs_error=final,
+                             saturated_fraction=saturated / cycles if cycles else 0.0,
+                             hold_fraction=held / cycles if cycles else 0.0, faults=list(faults or []),
+                             recording=str(self.config.log_path), recording_bytes=0, within_tolerance=within)
+        rec = self.recorder
+        if rec is not None:
+            try:
+                rec.close(records.summary(summary))
+                summary.recording_bytes = int(Path(self.config.log_path).stat().st_size)
+            except Exception as exc:
+                log.error("closing the recording failed: %s", exc)
+        return summary

@@ -1,0 +1,89 @@
+"""What the loop records each cycle: the recording's builders applied to the loop's own objects."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+from asvops.recording import topics as T
+
+PLAN = T.RUN_PLAN
+EVENTS = T.EVENTS
+LOCATION_FIX = T.GPS_FIX
+GPS_DETAIL = T.GPS_FIX_DETAIL
+HEADING = T.COMPASS_HEADING
+INPUTS = T.LOOP_INPUTS
+ESTIMATE = T.STATE_ESTIMATE
+POSE = T.STATE_POSE
+REFERENCE = T.CONTROL_REFERENCE
+TRACKING = T.CONTROL_TRACKING
+ALLOCATION = T.ALLOCATION
+COMMAND = T.MOTORS_COMMAND
+MOTOR_ACK = T.MOTORS_ACK
+TIMING = T.LOOP_TIMING
+SUMMARY = T.RUN_SUMMARY
+
+raw_topic = T.raw_topic
+raw_bytes = T.raw_bytes
+event = T.log_message
+
+
+def heading(t: float, degrees, reference: str, psi: float) -> dict:
+    return T.heading(t, float(degrees), reference, psi)
+
+
+def gps_detail(t: float, fix) -> dict:
+    return T.gps_fix(t, fix.lat, fix.lon, fix.altitude, quality=fix.quality or 0, satellites=fix.satellites,
+                     hdop=fix.hdop, speed_mps=fix.speed, course_deg=fix.course,
+                     fix_time=None if fix.time is None else fix.time.isoformat())
+
+
+def location_fix(t_ns: int, fix, sigma_m: float) -> dict:
+    # σ from HDOP × the receiver's σ: an approximation, so typed APPROXIMATED (1)
+    return T.location_fix(t_ns, fix.lat, fix.lon, fix.altitude, sigma_m, sigma_m, 2.0 * sigma_m, covariance_type=1)
+
+
+def step_inputs(t: float, inputs) -> dict:
+    return T.step_inputs(t, inputs.fixes, inputs.headings, inputs.hold)
+
+
+def estimate(est) -> dict:
+    return T.state_estimate(est.t, est.p, est.nu, est.cov, est.position_age, est.heading_age)
+
+
+def pose(t_ns: int, p) -> dict:
+    return T.frame_transform(t_ns, float(p[0]), float(p[1]), float(p[2]))
+
+
+def reference(ref, phase) -> dict:
+    return T.reference(ref.t, ref.p_d, ref.p_d_dot, ref.p_d_ddot, phase.text, phase.index)
+
+
+def tracking(t: float, control, hold: str | None) -> dict:
+    return T.tracking(t, control.e_p, control.e_nu, control.e, control.tau_net, control.d_hat, control.adapted, hold)
+
+
+def allocation(t: float, a) -> dict:
+    return T.allocation(t, a.tau, a.tau_net_achieved, a.residual, a.saturated, a.iterations, a.status, a.solve_time_s)
+
+
+def motor_command(t: float, tau, commands, wiring: str, sequence: int) -> dict:
+    return T.motor_command(t, tau, commands, wiring, sequence)
+
+
+def motor_ack(t: float, device: str, kind: str, detail: str) -> dict:
+    return T.motor_ack(t, device, kind == "responding", f"{kind}: {detail}")
+
+
+def timing(tick_index: int, tick: float, started: float, step_s: float, jitter_s: float, overrun: bool) -> dict:
+    return T.loop_timing(tick_index, tick, started, step_s, jitter_s, overrun)
+
+
+plan = T.plan
+
+
+def summary(s) -> dict:
+    d = asdict(s)
+    out = T.run_summary(s.duration_s, s.reason, s.exit_code,
+                        {"cycles": s.cycles, "missed_cycles": s.missed_cycles})
+    out.update({k: v for k, v in d.items() if k not in out})
+    return out

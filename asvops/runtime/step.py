@@ -1,0 +1,220 @@
+"""One control cycle as a pure function (DESIGN "One control cycle"):
+
+    step(params, state, inputs, t) → (state, output)
+
+inputs are the measurements that arrived since the last tick, with their arrival times; t is the tick time.
+Inside: gate fixes on quality → estimator → reference p_d(t) → adaptive controller (20), (19) → allocation
+(24)-(25) → thrust per thruster. Nothing in here reads a clock, a port or a global, so the same code runs the
+loop on the water, ``asvops sim`` faster than real time, and ``replay log --rerun`` bit for bit.
+
+Safety lives here too, so a replay reproduces it: whenever the inputs cannot be trusted (no estimate yet, a
+position or heading older than the profile's limits) every thruster gets zero and adaptation is frozen, with
+the reason in the output; leaving the geofence or passing the time limit aborts the run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from asvops.core.allocation import AllocationResult, Allocator
+from asvops.core.control import ControllerParams, ControllerState, ControlOutput, control_step, initial_state
+from asvops.core.estimation import (KalmanParams, KalmanState, LowPassParams, LowPassState, StateEstimate,
+                                    UpdateResult, kalman_estimate, kalman_update_heading, kalman_update_position,
+                                    lowpass_estimate, lowpass_update_heading, lowpass_update_position)
+from asvops.core.trajectory import Phase, Reference, ReferenceSample
+
+_EMPTY: tuple = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Fix:
+    """A position measurement as the step sees it: arrival time, NED metres in the mission frame, quality."""
+
+    t: float
+    north: float
+    east: float
+    quality: int = 1
+    satellites: int | None = None
+    hdop: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class HeadingFix:
+    """A heading measurement: arrival time and ψ in radians in the mission frame."""
+
+    t: float
+    psi: float
+
+
+@dataclass(frozen=True, slots=True)
+class Inputs:
+    """What arrived since the last tick, in arrival order within each kind."""
+
+    fixes: tuple[Fix, ...] = _EMPTY
+    headings: tuple[HeadingFix, ...] = _EMPTY
+    hold: str | None = None  # a reason from outside the step to zero thrust (loop overruns, a motor fault)
+
+
+@dataclass(frozen=True)
+class FixRequirements:
+    """What makes a GPS fix usable (the profile's [safety])."""
+
+    min_quality: int = 1
+    min_satellites: int = 0
+    max_hdop: float = math.inf
+
+    def problem(self, fix: Fix) -> str | None:
+        if fix.quality < self.min_quality:
+            return f"fix quality {fix.quality} < {self.min_quality}"
+        if fix.satellites is not None and fix.satellites < self.min_satellites:
+            return f"{fix.satellites} satellites < {self.min_satellites}"
+        if fix.hdop is not None and fix.hdop > self.max_hdop:
+            return f"HDOP {fix.hdop:g} > {self.max_hdop:g}"
+        return None
+
+
+@dataclass(frozen=True, eq=False)
+class StepParams:
+    """Everything constant over a run (or until a re-plan)."""
+
+    controller: ControllerParams
+    reference: Reference
+    allocator: Allocator  # the solver; its warm start is passed explicitly from StepState, so it holds no state
+    estimator: KalmanParams | LowPassParams
+    t_start: float  # tick time at which the reference's t = 0
+    requirements: FixRequirements = FixRequirements()
+    max_position_age_s: float = 3.0
+    max_heading_age_s: float = 1.0
+    geofence_radius_m: float = math.inf
+    time_limit_s: float = math.inf
+    freeze_when_unattainable: bool = True
+    unattainable_residual: float = 1e-6  # N: above this the demand was not met, so d̂ must not learn from it
+
+
+@dataclass(frozen=True, eq=False)
+class StepState:
+    """What the step remembers between ticks."""
+
+    estimator: KalmanState | LowPassState
+    controller: ControllerState
+    tau: np.ndarray  # last allocation: the next one's warm start
+    t_prev: float | None = None
+    hold: str | None = "waiting for the first position and heading"  # why thrust is zero, or None
+    last_fix_problem: str | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class StepOutput:
+    """One tick's results. ``tau`` is what goes to the thrusters (zeros whenever ``hold`` or ``abort``)."""
+
+    t: float
+    tau: np.ndarray
+    estimate: StateEstimate | None
+    reference: ReferenceSample
+    phase: Phase
+    control: ControlOutput | None
+    allocation: AllocationResult | None
+    hold: str | None
+    abort: str | None
+    events: tuple[tuple[str, str], ...]  # (level, text): holds starting and ending, rejected fixes, aborts
+    fixes_rejected: int
+    adapted: bool
+
+
+def initial_step_state(params: StepParams, d_hat0: np.ndarray) -> StepState:
+    """The state before the first tick: no measurements, d̂ = ``d_hat0``."""
+    est = KalmanState() if isinstance(params.estimator, KalmanParams) else LowPassState()
+    return StepState(estimator=est, controller=initial_state(params.controller, d_hat0),
+                     tau=np.zeros(params.allocator.n))
+
+
+def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tuple[StepState, StepOutput]:
+    """One control cycle at tick time ``t`` (see the module docstring)."""
+    kalman = isinstance(params.estimator, KalmanParams)
+    update_pos = kalman_update_position if kalman else lowpass_update_position
+    update_hdg = kalman_update_heading if kalman else lowpass_update_heading
+    estimate_at = kalman_estimate if kalman else lowpass_estimate
+    ep = params.estimator
+    est = state.estimator
+    events: list[tuple[str, str]] = []
+    rejected = 0
+    fix_problem = state.last_fix_problem
+
+    for fix in inputs.fixes:
+        problem = params.requirements.problem(fix)
+        if problem is None and not (math.isfinite(fix.north) and math.isfinite(fix.east)):
+            problem = "non-finite position"
+        if problem is None:
+            est, result = update_pos(ep, est, fix.t, fix.north, fix.east)
+            if result is UpdateResult.REJECTED:
+                problem = "position jump rejected by the innovation gate"
+            elif result is UpdateResult.RESET:
+                events.append(("warning", "position estimate reset after repeated gate rejections"))
+        if problem is not None:
+            rejected += 1
+            if problem != fix_problem:
+                events.append(("warning", f"GPS fix rejected: {problem}"))
+        fix_problem = problem
+    for h in inputs.headings:
+        if math.isfinite(h.psi):
+            est, _ = update_hdg(ep, est, h.t, h.psi)
+
+    estimate = estimate_at(ep, est, t)
+    tr = t - params.t_start
+    reference = params.reference.sample(tr)
+    phase = params.reference.phase(tr)
+
+    hold: str | None = None
+    abort: str | None = None
+    if estimate is None:
+        hold = "waiting for the first position and heading"
+    elif estimate.position_age > params.max_position_age_s:
+        why = f"; last fix: {fix_problem}" if fix_problem else ""
+        hold = f"position is {estimate.position_age:.1f} s old (limit {params.max_position_age_s:g} s){why}"
+    elif estimate.heading_age > params.max_heading_age_s:
+        hold = f"heading is {estimate.heading_age:.1f} s old (limit {params.max_heading_age_s:g} s)"
+    if hold is None and inputs.hold is not None:
+        hold = inputs.hold
+    if estimate is not None and math.hypot(estimate.p[0], estimate.p[1]) > params.geofence_radius_m:
+        abort = (f"left the geofence: {math.hypot(estimate.p[0], estimate.p[1]):.1f} m from the origin "
+                 f"(limit {params.geofence_radius_m:g} m)")
+    elif tr > params.time_limit_s:
+        abort = f"mission time limit of {params.time_limit_s:g} s exceeded"
+
+    dt = 0.0 if state.t_prev is None else max(0.0, t - state.t_prev)
+    control = allocation = None
+    ctrl_state = state.controller
+    tau_prev = state.tau
+    adapted = False
+    if estimate is not None:
+        # compute the allocation even when holding: the record shows what the loop would have done
+        frozen = hold is not None or abort is not None
+        ctrl_state, control = control_step(params.controller, state.controller, estimate.p, estimate.nu,
+                                           reference, dt, freeze=frozen)
+        allocation = params.allocator.solve(control.tau_net, tau0=state.tau)
+        if (params.freeze_when_unattainable and not frozen and control.adapted
+                and allocation.residual > params.unattainable_residual):
+            ctrl_state = state.controller  # the demand was not met: do not learn from this cycle
+        adapted = ctrl_state is not state.controller
+        tau_prev = allocation.tau
+    if hold is not None or abort is not None or allocation is None:
+        tau = np.zeros(params.allocator.n)
+    else:
+        tau = allocation.tau
+
+    if hold != state.hold:
+        if hold is not None:
+            events.append(("warning", f"thrust zeroed: {hold}"))
+        elif state.hold is not None:
+            events.append(("info", f"inputs good again, thrust resumed (was: {state.hold})"))
+    if abort is not None:
+        events.append(("error", f"abort: {abort}"))
+
+    new_state = replace(state, estimator=est, controller=ctrl_state, tau=tau_prev, t_prev=t, hold=hold,
+                        last_fix_problem=fix_problem)
+    return new_state, StepOutput(t=t, tau=tau, estimate=estimate, reference=reference, phase=phase,
+                                 control=control, allocation=allocation, hold=hold, abort=abort,
+                                 events=tuple(events), fixes_rejected=rejected, adapted=adapted)

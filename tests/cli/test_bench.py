@@ -1,0 +1,38 @@
+"""``asvops bench`` in-process: a tiny run, the JSON shape, the table."""
+
+import json
+
+from typer.testing import CliRunner
+
+from asvops.cli import app
+
+runner = CliRunner()
+
+
+def test_bench_json_shape():
+    result = runner.invoke(app, ["bench", "--json", "--samples", "15", "--repeats", "1", "--seed", "3"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert (report["samples"], report["repeats"], report["seed"]) == (15, 1, 3)
+    (section,) = report["sections"]
+    assert section["name"] == "allocation"
+    rows = section["rows"]
+    assert {(r["case"], r["n"]) for r in rows} == {("usna-sim 6", 6), ("random 24", 24), ("random 100", 100)}
+    assert {r["sequence"] for r in rows} == {"smooth", "random"}
+    assert {r["method"] for r in rows} == {"asvops", "clarabel", "bvls"}
+    assert len(rows) == 3 * 2 * 3
+    for r in rows:
+        assert r["median_us"] > 0 and r["p99_us"] >= r["median_us"]
+        if r["method"] == "asvops":
+            assert r["ratio_median"] == 1.0 and r["max_objective_gap"] == 0.0
+        else:  # the references solve the same problem: never better than asvops beyond rounding
+            assert r["max_objective_gap"] >= -1e-9
+    assert all({"name", "value", "limit", "ok"} <= set(c) for c in section["checks"])
+
+
+def test_bench_table_and_unknown_section():
+    result = runner.invoke(app, ["bench", "--samples", "5", "--repeats", "1"])
+    assert result.exit_code == 0, result.output
+    assert "clarabel" in result.stdout and "bvls" in result.stdout and "p99" in result.stdout
+    bad = runner.invoke(app, ["bench", "--section", "nope", "--samples", "5"])
+    assert bad.exit_code == 2 and "nope" in bad.output

@@ -1,0 +1,292 @@
+"""The reader: clear errors for what is not a recording, salvage of truncated and damaged files (fuzzed), and
+log-time ordered, filtered iteration."""
+
+import io
+import json
+import os
+import random
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.writer import Writer
+
+from asvops.errors import RecordingError
+from asvops.recording import Recorder, open_recording
+from asvops.recording import topics as T
+
+T0 = 1_700_000_000_000_000_000
+META = {"mission": "fuzz", "mode": "mock"}
+
+
+class Memory(io.BytesIO):
+    """A stream that keeps its bytes after close."""
+
+    def close(self) -> None:
+        self.kept = self.getvalue()
+        super().close()
+
+
+def record(messages, *, chunked=True, chunk_size=2048, compression="zstd", summary=True, **kw) -> bytes:
+    stream = Memory()
+    rec = Recorder(stream, metadata=META, attachments=[("profile.toml", b"[vessel]\n", "application/toml")],
+                   fsync=False, chunked=chunked, chunk_size=chunk_size, compression=compression, **kw)
+    for m in messages:
+        assert rec.write(*m)
+    rec.close(T.run_summary(1.0, "done", 0) if summary else None)
+    assert not rec.failed
+    return stream.kept
+
+
+def cycle(n: int) -> list:
+    out = []
+    for i in range(n):
+        t_ns = T0 + i * 20_000_000
+        out.append((T.LOOP_TIMING, t_ns, T.loop_timing(i, i * 0.02, i * 0.02, 1e-3, 1e-5, False)))
+        out.append((T.raw_topic("gps", "rx"), t_ns - 7_000_000, T.raw_bytes("gps", "rx", i * 0.02, b"$GP,%d\r\n" % i)))
+        if i % 10 == 0:
+            out.append((T.EVENTS, t_ns, T.log_message(t_ns, "info", f"tick {i}")))
+    return out
+
+
+@pytest.fixture(scope="module")
+def small_files():
+    """A small finished recording, chunked (zstd, tiny chunks), chunked uncompressed and unchunked."""
+    msgs = cycle(120)
+    return {"zstd": record(msgs), "none": record(msgs, compression="none"),
+            "unchunked": record(msgs, chunked=False)}, msgs
+
+
+def write(tmp_path, data: bytes, name="r.mcap"):
+    p = tmp_path / name
+    p.write_bytes(data)
+    return p
+
+
+# ----------------------------------------------------------------------------------------------------- errors
+
+def test_clear_errors_for_what_is_not_a_recording(tmp_path):
+    with pytest.raises(RecordingError, match="missing.mcap: no such file"):
+        open_recording(tmp_path / "missing.mcap")
+    with pytest.raises(RecordingError, match="is empty"):
+        open_recording(write(tmp_path, b""))
+    with pytest.raises(RecordingError, match="is a folder"):
+        open_recording(tmp_path)
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        open_recording(write(tmp_path, b"GARBAGE!" * 100))
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        open_recording(write(tmp_path, b"x"))
+    with pytest.raises(RecordingError, match="cut short inside the MCAP magic"):
+        open_recording(write(tmp_path, b"\x89MCA"))
+
+
+def test_a_pipe_is_refused_without_blocking(tmp_path):
+    fifo = tmp_path / "pipe.mcap"
+    os.mkfifo(fifo)
+    with pytest.raises(RecordingError, match="not a regular file"):
+        open_recording(fifo)
+
+
+def test_a_foreign_mcap_is_refused(tmp_path):
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start(profile="", library="someone else")
+    sid = w.register_schema("geometry_msgs/Twist", "jsonschema", b"{}")
+    cid = w.register_channel("/cmd_vel", "json", sid)
+    w.add_message(cid, 1, b"{}", 1)
+    w.finish()
+    with pytest.raises(RecordingError, match=r"not an asvops recording \(no asvops topics; topics: /cmd_vel\)"):
+        open_recording(write(tmp_path, buf.getvalue()))
+
+
+def test_an_asvops_file_cut_right_after_its_header_is_salvaged_empty(tmp_path, small_files):
+    files, _ = small_files
+    data = files["zstd"]
+    header_end = 8 + 9 + int.from_bytes(data[9:17], "little")
+    r = open_recording(write(tmp_path, data[:header_end]))
+    assert r.truncated and r.message_count == 0 and list(r.messages()) == [] and r.metadata == {}
+    assert "0 messages" in r.salvage_note
+
+
+# --------------------------------------------------------------------------------------------- finished files
+
+@pytest.mark.parametrize("kind", ["zstd", "none", "unchunked"])
+def test_finished_files_read_completely_in_log_time_order(tmp_path, small_files, kind):
+    files, msgs = small_files
+    r = open_recording(write(tmp_path, files[kind]))
+    assert r.complete and not r.truncated and not r.damaged and r.problems == []
+    got = list(r.messages())
+    assert len(got) == len(msgs) + 1 == r.message_count
+    times = [t for _, t, _ in got]
+    assert times == sorted(times)
+    assert sorted(got[:-1], key=lambda m: (m[1], m[0])) == sorted(msgs, key=lambda m: (m[1], m[0]))
+    assert r.attachments == {"profile.toml": b"[vessel]\n"} and r.metadata["mission"] == "fuzz"
+    assert r.summary_message["reason"] == "done"
+    assert r.topics() == {T.LOOP_TIMING: ("asvops.LoopTiming", 120), "/raw/gps/rx": ("asvops.RawBytes", 120),
+                          T.EVENTS: ("foxglove.Log", 12), T.RUN_SUMMARY: ("asvops.Summary", 1)}
+    assert r.start_ns == T0 - 7_000_000 and r.header_library.startswith("asvops")
+
+
+def test_topic_and_time_filters(tmp_path, small_files):
+    files, msgs = small_files
+    r = open_recording(write(tmp_path, files["zstd"]))
+    lo, hi = T0 + 20 * 20_000_000, T0 + 40 * 20_000_000
+    got = list(r.messages([T.LOOP_TIMING, T.EVENTS], start_ns=lo, end_ns=hi))
+    want = sorted([m for m in msgs if m[0] in (T.LOOP_TIMING, T.EVENTS) and lo <= m[1] < hi],
+                  key=lambda m: m[1])
+    assert [(a, b) for a, b, _ in got] == [(a, b) for a, b, _ in want]
+    assert [m["tick"] for _, _, m in r.messages(T.LOOP_TIMING, end_ns=T0 + 1)] == [0]
+    assert list(r.messages("/nothing")) == []
+
+
+def test_ties_keep_file_order_and_out_of_order_writes_are_sorted(tmp_path):
+    msgs = [(T.EVENTS, T0 + 10 - (i % 5), T.log_message(0, "info", str(i))) for i in range(200)]
+    r = open_recording(write(tmp_path, record(msgs, chunk_size=256, summary=False)))
+    got = [(t, int(m["message"])) for topic, t, m in r.messages(T.EVENTS)]
+    assert got == sorted(((T0 + 10 - (i % 5), i) for i in range(200)))
+    assert r.summary_message["reason"] == "closed without a summary"
+
+
+# ---------------------------------------------------------------------------------------------- truncation
+
+@pytest.mark.parametrize("kind", ["zstd", "unchunked"])
+def test_truncation_at_every_few_hundred_bytes(tmp_path, small_files, kind):
+    files, msgs = small_files
+    data = files[kind]
+    full = open_recording(write(tmp_path, data, "full.mcap"))
+    everything = list(full.messages())
+    counts = []
+    path = tmp_path / "cut.mcap"
+    for cut in list(range(0, len(data), 233)) + [len(data) - 1]:
+        path.write_bytes(data[:cut])
+        try:
+            r = open_recording(path)
+        except RecordingError as exc:
+            assert str(path) in str(exc)
+            assert cut < 200, f"an asvops file cut at {cut} was refused: {exc}"
+            counts.append(0)
+            continue
+        assert r.truncated and not r.complete
+        got = list(r.messages())
+        assert len(got) == r.message_count
+        assert all(m in everything for m in got)
+        counts.append(len(got))
+        if cut > 400:
+            assert r.metadata["mission"] == "fuzz" and r.attachments
+    assert counts == sorted(counts), counts
+    assert counts[-1] == len(msgs) + 1  # cut inside the closing magic: every message is still there
+    assert counts[len(counts) // 2] > 0
+
+
+# --------------------------------------------------------------------------------------------------- fuzzing
+
+def _open_and_read(path):
+    """Either a RecordingError or a recording whose messages iterate without any exception."""
+    try:
+        r = open_recording(path)
+    except RecordingError as exc:
+        assert str(path) in str(exc)
+        return None
+    got = list(r.messages())
+    assert len(got) <= r.message_count
+    assert isinstance(r.salvage_note, str) and r.salvage_note
+    return r
+
+
+fuzz = settings(max_examples=60, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+                deadline=None)
+
+
+@fuzz
+@given(data=st.data())
+def test_random_truncation_points(tmp_path, small_files, data):
+    files, _ = small_files
+    blob = files[data.draw(st.sampled_from(sorted(files)))]
+    cut = data.draw(st.integers(0, len(blob)))
+    r = _open_and_read(write(tmp_path, blob[:cut], "t.mcap"))
+    if cut > 300:
+        assert r is not None
+
+
+@fuzz
+@given(data=st.data())
+def test_random_byte_flips(tmp_path, small_files, data):
+    files, _ = small_files
+    blob = bytearray(files[data.draw(st.sampled_from(sorted(files)))])
+    for _ in range(data.draw(st.integers(1, 8))):
+        pos = data.draw(st.integers(8, len(blob) - 1))
+        blob[pos] ^= data.draw(st.integers(1, 255))
+    _open_and_read(write(tmp_path, bytes(blob), "f.mcap"))
+
+
+@fuzz
+@given(garbage=st.binary(min_size=0, max_size=3000))
+def test_random_garbage_after_the_magic(tmp_path, garbage):
+    _open_and_read(write(tmp_path, b"\x89MCAP0\r\n" + garbage, "g.mcap"))
+
+
+@fuzz
+@given(data=st.data())
+def test_garbage_spliced_into_a_recording(tmp_path, small_files, data):
+    files, _ = small_files
+    blob = files[data.draw(st.sampled_from(sorted(files)))]
+    pos = data.draw(st.integers(8, len(blob)))
+    junk = data.draw(st.binary(min_size=1, max_size=64))
+    keep_tail = data.draw(st.booleans())
+    _open_and_read(write(tmp_path, blob[:pos] + junk + (blob[pos:] if keep_tail else b""), "s.mcap"))
+
+
+def test_huge_lengths_in_a_damaged_file_do_not_allocate(tmp_path, small_files):
+    files, _ = small_files
+    blob = bytearray(files["zstd"])
+    rng = random.Random(7)
+    for _ in range(40):
+        b = bytearray(blob)
+        pos = rng.randrange(8, len(b) - 8)
+        b[pos:pos + 8] = (2**63 + rng.randrange(2**40)).to_bytes(8, "little")
+        _open_and_read(write(tmp_path, bytes(b), "h.mcap"))
+
+
+def test_damaged_chunk_in_the_middle_is_skipped_and_the_rest_read(tmp_path, small_files):
+    files, msgs = small_files
+    blob = bytearray(files["none"])
+    # flip a byte inside the JSON of a message in the middle: the chunk CRC catches it
+    at = blob.find(b'"tick":60,')
+    blob[at + 3] ^= 0x20
+    r = open_recording(write(tmp_path, bytes(blob)))
+    assert r.damaged and not r.complete and not r.truncated
+    assert "CRC" in r.problems[0] and "damaged" in r.salvage_note
+    ticks = [m["tick"] for _, _, m in r.messages(T.LOOP_TIMING)]
+    assert 60 not in ticks and 0 in ticks and 119 in ticks
+    assert r.summary_message is not None
+
+
+def test_damaged_index_loses_no_data_but_is_reported(tmp_path, small_files):
+    files, msgs = small_files
+    blob = bytearray(files["zstd"])
+    blob[-40] ^= 0xFF  # inside the summary section / footer
+    r = open_recording(write(tmp_path, bytes(blob)))
+    assert r.damaged and not r.truncated and "index" in r.problems[0]
+    assert r.message_count == len(msgs) + 1 and len(list(r.messages())) == len(msgs) + 1
+
+
+def test_unchunked_damage_inside_json_is_skipped_when_iterating(tmp_path, small_files, caplog):
+    files, _ = small_files
+    blob = bytearray(files["unchunked"])
+    at = blob.find(b'"tick":60,')
+    blob[at] = ord("{")  # no CRC protects a top-level message: the JSON no longer parses
+    r = open_recording(write(tmp_path, bytes(blob)))
+    ticks = [m["tick"] for _, _, m in r.messages(T.LOOP_TIMING)]
+    assert 60 not in ticks and len(ticks) == 119 and r.decode_errors == 1
+    assert "not valid JSON" in caplog.text
+
+
+def test_messages_iterates_lazily_in_bounded_memory(tmp_path):
+    msgs = [(T.LOOP_TIMING, T0 + i, T.loop_timing(i, 0, 0, 0, 0, False)) for i in range(3000)]
+    r = open_recording(write(tmp_path, record(msgs, chunk_size=4096)))
+    assert len(r._blocks) > 20
+    it = r.messages()
+    first = next(it)
+    assert first[2]["tick"] == 0
+    assert sum(1 for _ in it) == 3000  # the rest, plus the summary
+    assert json.dumps(r.topics())
