@@ -88,6 +88,7 @@ class Gains:
     kp: np.ndarray
     k: np.ndarray
     gamma: np.ndarray
+    allocation_weights: np.ndarray  # w of min ‖diag(w)(Bτ − τ_net)‖²; ones: the paper's (24)
 
 
 @dataclass(frozen=True)
@@ -300,6 +301,8 @@ def parse_profile(data: dict, source: str) -> Profile:
         k=_frozen(control.numbers("k", 3, check=lambda x: x > 0, expected="positive gains", scalar_ok=True)),
         gamma=_frozen(control.numbers("gamma", 10, 1.0, check=lambda x: x > 0,
                                       expected="positive adaptation gains", scalar_ok=True)),
+        allocation_weights=_frozen(control.numbers("allocation_weights", 3, [1.0, 1.0, 1.0], check=lambda x: x > 0,
+                                                   expected="positive weights on surge, sway and yaw")),
     )
     safety = control.number("safety_factor", 0.9, check=lambda x: 0 < x <= 1, expected="a number in (0, 1]")
     rate = control.number("rate_hz", 10.0, check=lambda x: 0.1 <= x <= 1000,

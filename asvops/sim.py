@@ -13,13 +13,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from asvops.core.allocation import Allocator
 from asvops.core.model import RigidBody, wrap_angle
 from asvops.core.plant import PlantParams, initial_state
 from asvops.core.plant import step as plant_step
 from asvops.errors import InputError
 from asvops.profiles import Mission, Profile
-from asvops.runtime.config import plan_mission, step_params
+from asvops.runtime.config import make_allocator, plan_mission, step_params
 from asvops.runtime.step import Fix, HeadingFix, Inputs, initial_step_state, step
 
 
@@ -116,7 +115,7 @@ def simulate(profile: Profile, mission: Mission, options: SimOptions = SimOption
     start = np.array([mission.start[0], mission.start[1], math.radians(mission.start[2])])
     waypoints = mission.waypoints_ned()
     reference = plan_mission(profile, waypoints, [w.hold_s for w in mission.waypoints], start, options.method)
-    allocator = Allocator(profile.B, 0.0, profile.tau_max, method=options.allocator_method)
+    allocator = make_allocator(profile, options.allocator_method)
     params = step_params(profile, mission, reference, 0.0, allocator=allocator)
     state = initial_step_state(params, _d_hat0(profile, options.d_hat0))
 

@@ -6,12 +6,14 @@ code 2, never a traceback.
 
 from __future__ import annotations
 
+import logging
 import sys
 
 import typer
 
 from asvops.cli import plan, profile, run, sim
 from asvops.cli import bench
+from asvops.cli import devices
 from asvops.cli._console import fail
 from asvops.errors import AsvopsError
 
@@ -23,6 +25,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(profile.app, name="profile")
+app.add_typer(devices.app, name="devices")
 app.command("sim")(sim.sim)
 app.command("plan")(plan.plan)
 app.add_typer(run.app, name="run")
@@ -31,6 +34,8 @@ app.command("bench")(bench.bench)
 
 def main(argv: list[str] | None = None) -> None:
     """Console entry point."""
+    # the library logs; what a user must see it says through the CLI, so only errors reach stderr here
+    logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     try:
         app(args=argv, prog_name="asvops")
     except AsvopsError as exc:

@@ -145,9 +145,77 @@ def allocation_section(opts: BenchOptions) -> SectionResult:
     return result
 
 
+def _check(name: str, value: float, limit: float, at_most: bool = True) -> dict:
+    return {"name": name, "value": value, "limit": limit, "ok": value <= limit if at_most else value >= limit}
+
+
+def control_section(opts: BenchOptions) -> SectionResult:
+    """One full control step (estimator + reference + controller + allocator) on the paper's simulation move,
+    fed the measurements of a simulated run; the same step with Clarabel as the allocator is the baseline."""
+    from asvops.core.allocation import Allocator as _Allocator
+    from asvops.profiles import load_mission
+    from asvops.runtime.config import plan_mission, step_params
+    from asvops.runtime.step import Fix, HeadingFix, Inputs, initial_step_state, step
+    from asvops.sim import simulate
+
+    mission = load_mission("paper-sim-move")
+    profile = mission.profile()
+    run = simulate(profile, mission)
+    ticks = run.t[: max(2, min(len(run.t), opts.samples * 2))]
+    start = run.pose[0]
+    reference = plan_mission(profile, mission.waypoints_ned(), [w.hold_s for w in mission.waypoints], start)
+    inputs = [Inputs((Fix(float(t), float(p[0]), float(p[1])),), (HeadingFix(float(t), float(p[2])),))
+              for t, p in zip(ticks, run.pose)]
+    result = SectionResult(columns=[("case", "case"), ("allocator", "allocator"), ("median_us", "med µs"),
+                                    ("p99_us", "p99 µs"), ("ratio_median", "×median")])
+    base = None
+    for label, method in (("asvops", "active_set"), ("clarabel", "clarabel")):
+        params = step_params(profile, mission, reference, 0.0,
+                             allocator=_Allocator(profile.B, 0.0, profile.tau_max, method=method))
+        times: list[int] = []
+        for _ in range(opts.repeats):
+            state = initial_step_state(params, profile.drag)
+            for t, inp in zip(ticks, inputs):
+                t0 = time.perf_counter_ns()
+                state, _ = step(params, state, inp, float(t))
+                times.append(time.perf_counter_ns() - t0)
+        med, p99 = _percentiles(times)
+        base = base or med
+        result.rows.append({"case": "usna-sim 6, paper move", "allocator": label, "median_us": med, "p99_us": p99,
+                            "ratio_median": med / base})
+    result.checks = [_check("control step N=6 median µs", result.rows[0]["median_us"], 100.0)]
+    result.notes.append("×median: time over the asvops step's; the baseline swaps only the allocator.")
+    return result
+
+
+def sim_section(opts: BenchOptions) -> SectionResult:
+    """``asvops sim`` of the paper's simulation move: simulated seconds per wall second, at 10 and 100 Hz."""
+    from asvops.profiles import load_mission
+    from asvops.sim import SimOptions, simulate
+
+    mission = load_mission("paper-sim-move")
+    profile = mission.profile()
+    simulate(profile, mission)  # compile and warm caches outside the measurement
+    result = SectionResult(columns=[("case", "case"), ("rate_hz", "loop Hz"), ("duration_s", "simulated s"),
+                                    ("wall_s", "wall s"), ("speedup", "× real time")])
+    for rate in (10.0, 100.0):
+        best = None
+        for _ in range(opts.repeats):
+            r = simulate(profile, mission, SimOptions(rate_hz=rate)).summary()
+            best = r if best is None or r["wall_s"] < best["wall_s"] else best
+        result.rows.append({"case": "paper-sim-move", "rate_hz": rate, "duration_s": best["duration_s"],
+                            "wall_s": best["wall_s"], "speedup": best["speedup"]})
+    result.checks = [_check("sim at 10 Hz, × real time", result.rows[0]["speedup"], 200.0, at_most=False),
+                     _check("sim at 100 Hz, × real time", result.rows[1]["speedup"], 50.0, at_most=False)]
+    result.notes.append("best of --repeats runs; the plant is RK4 with 50 ms substeps.")
+    return result
+
+
 SECTIONS: list[Section] = [
     Section("allocation", "Thrust allocation: one solve (24)-(25), warm-started where the method can",
             allocation_section),
+    Section("control", "One control step: estimator, reference, controller, allocator", control_section),
+    Section("sim", "Closed-loop simulation speed", sim_section),
 ]
 
 

@@ -700,6 +700,9 @@ class Allocator:
         max_iter: iteration cap per call (stage-1 subproblems plus stage-2 pivots); default 100 + 20 N.
         check_every: iterations between clock reads when a time budget is set (default 8).
         tol: reference methods only: solver tolerance (default 1e-10).
+        weights: optional positive weights w (3,) on the force and moment rows: the allocator then solves
+            lexmin [ ‖W(Bτ − τ_net)‖², Σ τ_i ] with W = diag(w), and reports the unweighted achieved force and
+            residual. Weighting the moment keeps the heading controllable when a demand is unattainable.
 
     Raises:
         ShapeError: B, tau_min or tau_max of the wrong shape (the message names the argument).
@@ -709,7 +712,7 @@ class Allocator:
 
     def __init__(self, B: np.ndarray, tau_min: object, tau_max: object, *, method: str = "active_set",
                  warm_start: bool = True, time_budget_s: float | None = None, max_iter: int | None = None,
-                 check_every: int = 8, tol: float = 1e-10) -> None:
+                 check_every: int = 8, tol: float = 1e-10, weights: object | None = None) -> None:
         B = np.ascontiguousarray(as_array(B, "B", (3, None)), dtype=np.float64)
         n = B.shape[1]
         if n < 1:
@@ -739,7 +742,15 @@ class Allocator:
                             f"the attainable set holds no ball about the origin (τ̄_net = {radius:.3g}); expected "
                             "at least four thrusters whose forces surround the origin")
 
-        for arr in (B, lo, hi):
+        self.weights = None
+        self.B_physical = B
+        if weights is not None:
+            w = as_array(weights, "weights", (3,))
+            if np.any(w <= 0):
+                raise InputError(f"weights: expected three positive numbers, got {w.tolist()}")
+            self.weights = w.copy()
+            B = np.ascontiguousarray(w[:, None] * B)
+        for arr in (B, lo, hi, self.B_physical):
             arr.setflags(write=False)
         self.B, self.tau_min, self.tau_max = B, lo, hi
         self.n = n
@@ -819,6 +830,8 @@ class Allocator:
         elif not self.warm_start:
             self._tau[:] = self._cold
         cap = self.max_iter if max_iter is None else int(max_iter)
+        if self.weights is not None:
+            return self._unweighted(self._solve_weighted(t, tau0, cap, t_start), t, t_start)
         if self._ref is not None:
             return self._solve_reference(t, t_start, cap)
         tau, iw = self._tau, self._iw
@@ -846,6 +859,18 @@ class Allocator:
         fw = self._fw
         return AllocationResult(tau.copy(), fw[_FW_ACH:_FW_ACH + 3].copy(), float(fw[_FW_RES]), self._sat.copy(),
                                 int(iw[_ITER]), status, (time.perf_counter_ns() - t_start) * 1e-9)
+
+    def _solve_weighted(self, t: np.ndarray, tau0: np.ndarray | None, cap: int, t_start: int) -> AllocationResult:
+        w, self.weights = self.weights, None  # solve the weighted problem through the plain path
+        try:
+            return self.solve(np.ascontiguousarray(w * t), max_iter=cap)
+        finally:
+            self.weights = w
+
+    def _unweighted(self, r: AllocationResult, t: np.ndarray, t_start: int) -> AllocationResult:
+        achieved = self.B_physical @ r.tau
+        return AllocationResult(r.tau, achieved, float(np.linalg.norm(achieved - t)), r.saturated, r.iterations,
+                                r.status, (time.perf_counter_ns() - t_start) * 1e-9)
 
     def _status(self, rc: int) -> str:
         stage2 = self._iw[_PHASE] in (_PH_BASIS, _PH_SIMPLEX)

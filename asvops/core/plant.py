@@ -100,9 +100,11 @@ def step(params: PlantParams, state: PlantState, tau_cmd: np.ndarray, dt: float)
     if not dt >= 0:
         raise InputError(f"dt: expected >= 0, got {dt}")
     n = state.tau.shape[0]
-    cmd = np.clip(np.nan_to_num(np.asarray(tau_cmd, dtype=float), nan=0.0), 0.0, params.tau_max)
+    cmd = np.array(tau_cmd, dtype=float)
     if cmd.shape != (n,):
         raise InputError(f"tau_cmd: expected shape ({n},), got {cmd.shape}")
+    cmd[cmd != cmd] = 0.0  # NaN: no thrust
+    np.clip(cmd, 0.0, params.tau_max, out=cmd)
     lag = params.lag_s
     tau0 = cmd if lag == 0 else state.tau
     net_cmd = (params.B @ cmd).tolist()

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import termios
 import threading
 import time
 from dataclasses import dataclass, replace
@@ -89,7 +90,7 @@ def open_port(
             timeout=timeout,
             write_timeout=write_timeout,
         )
-    except (serial.SerialException, OSError, ValueError) as e:
+    except (serial.SerialException, OSError, ValueError, termios.error) as e:
         raise DeviceError(f"{where}: cannot open: {e}") from e
 
 

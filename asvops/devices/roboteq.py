@@ -24,6 +24,7 @@ Threads and timing (what the control loop sees):
 from __future__ import annotations
 
 import logging
+import termios
 import threading
 import time
 from collections import deque
@@ -199,7 +200,8 @@ class _Channel:
 def _open(url: str, **kw: object) -> serial.SerialBase:
     try:
         return serial.serial_for_url(url, **kw)
-    except (serial.SerialException, ValueError, OSError) as e:
+    except (serial.SerialException, ValueError, OSError, termios.error) as e:
+        # termios.error: Linux refuses line settings a port (e.g. a pty left in another mode) cannot take
         raise DeviceError(f"{url}: cannot open serial port: {e}") from None
 
 

@@ -41,6 +41,13 @@ def plan_mission(profile: Profile, waypoints_ned: np.ndarray, holds: list[float]
     return plan_reference(vessel_limits(profile, tau_max), np.asarray(start_pose, float), wps, method)
 
 
+def make_allocator(profile: Profile, method: str = "active_set") -> Allocator:
+    """The profile's allocator: (24) with its row weights (ones: the paper's unweighted problem)."""
+    w = profile.gains.allocation_weights
+    return Allocator(profile.B, 0.0, profile.tau_max, method=method,
+                     weights=None if np.all(w == 1.0) else w)
+
+
 def step_params(profile: Profile, mission: Mission, reference: Reference, t_start: float, *,
                 allocator: Allocator | None = None) -> StepParams:
     """The step's parameters for a run of ``mission`` with ``profile``."""
@@ -48,7 +55,7 @@ def step_params(profile: Profile, mission: Mission, reference: Reference, t_star
     return StepParams(
         controller=controller_params(profile),
         reference=reference,
-        allocator=allocator or Allocator(profile.B, 0.0, profile.tau_max),
+        allocator=allocator or make_allocator(profile),
         estimator=estimator_params(profile),
         t_start=t_start,
         requirements=FixRequirements(s.min_fix_quality, s.min_satellites, s.max_hdop),

@@ -18,7 +18,7 @@ import math
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
@@ -50,6 +50,7 @@ EXIT_ABORTED = 1  # the loop stopped the vessel itself: geofence, time limit, mo
 EXIT_PREFLIGHT = 3  # a device did not answer as it must before the start
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
+MOTOR_FAULT_GRACE_S = 0.5  # a motor fault that lasts this long (clock s) aborts the run
 
 
 @dataclass(frozen=True)
@@ -155,6 +156,7 @@ class MissionRun:
                              tau_max=tuple(config.profile.tau_max.tolist()))
         self.frame: LocalFrame | None = None
         self._epoch_ns = time.time_ns()
+        self._command_seq = 0
 
     # -- control from outside (signal handlers) --------------------------------------------------------------
     def request_stop(self, reason: str, exit_code: int) -> None:
@@ -330,8 +332,9 @@ class MissionRun:
     def _loop(self, reference, start) -> RunSummary:
         cfg, prof = self.config, self.config.profile
         period = 1.0 / prof.rate_hz
+        params = step_params(prof, cfg.mission, reference, 0.0)  # builds (compiles) the allocator: before t_start
         t_start = self.clock.now()
-        params = step_params(prof, cfg.mission, reference, t_start)
+        params = replace(params, t_start=t_start)
         state = initial_step_state(params, np.minimum(prof.drag, prof.drag_bound))
         frame = self.frame
         arm = prof.devices.lever_arm_m
@@ -346,6 +349,7 @@ class MissionRun:
         last_fix_info = ""
         faults: list[str] = []
         last_status = -math.inf
+        fault_since: float | None = None
         k = 0
         exit_code, reason = EXIT_COMPLETED, "mission complete"
         zero = np.zeros(prof.B.shape[1])
@@ -374,14 +378,20 @@ class MissionRun:
             hold = None
             motor_faults = self.motors.faults()
             if any(motor_faults):
+                # one missed echo is not a dead controller: act when the fault has lasted the grace time
+                fault_since = tick if fault_since is None else fault_since
                 names = [prof.thrusters[i].name for i, f in enumerate(motor_faults) if f]
                 text = f"motor controller fault: thrusters {', '.join(names)} not answering"
-                if text not in faults:
-                    faults.append(text)
-                exit_code, reason = EXIT_ABORTED, text
-                self._event("error", f"abort: {text}", tick)
-                self.motors.stop_all(wait=0.0)
-                break
+                if tick - fault_since >= MOTOR_FAULT_GRACE_S:
+                    if text not in faults:
+                        faults.append(text)
+                    exit_code, reason = EXIT_ABORTED, text
+                    self._event("error", f"abort: {text}", tick)
+                    self.motors.stop_all(wait=0.0)
+                    break
+                hold = text
+            else:
+                fault_since = None
             if overrun_streak >= prof.safety.overrun_streak:
                 hold = f"{overrun_streak} loop overruns in a row"
             if self.recorder is not None and getattr(self.recorder, "failed", False):
@@ -455,6 +465,7 @@ class MissionRun:
         if out.allocation is not None:
             w(records.ALLOCATION, tick, records.allocation(tick, out.allocation))
         w(records.COMMAND, tick, records.motor_command(tick, tau, commands, self.config.ports.wiring, index))
+        self._command_seq = index + 1
         w(records.TIMING, tick, records.timing(index, tick, started, step_s, jitter, overrun))
 
     def _update_status(self, out: StepOutput, gps_info: str, jitter: float, step_s: float, missed: int,
@@ -492,7 +503,13 @@ class MissionRun:
         motors = self.motors
         if motors is not None:
             try:
-                motors.stop_all(wait=max(0.2, 1.0 / self.config.speed))
+                acked = motors.stop_all(wait=max(0.2, 1.0 / self.config.speed))
+                t = self.clock.now()
+                zero = np.zeros(motors.n)
+                self._write(records.COMMAND, t, records.motor_command(t, zero, np.zeros(motors.n, dtype=int),
+                                                                      self.config.ports.wiring, self._command_seq))
+                self._event("info" if acked else "warning",
+                            "all thrusters zeroed" + ("" if acked else " (not every zero was acknowledged)"), t)
             except Exception as exc:
                 log.error("stopping the motors failed: %s", exc)
 

@@ -15,7 +15,7 @@ the reason in the output; leaving the geofence or passing the time limit aborts 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -213,8 +213,7 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
     if abort is not None:
         events.append(("error", f"abort: {abort}"))
 
-    new_state = replace(state, estimator=est, controller=ctrl_state, tau=tau_prev, t_prev=t, hold=hold,
-                        last_fix_problem=fix_problem)
+    new_state = StepState(est, ctrl_state, tau_prev, t, hold, fix_problem)
     return new_state, StepOutput(t=t, tau=tau, estimate=estimate, reference=reference, phase=phase,
                                  control=control, allocation=allocation, hold=hold, abort=abort,
                                  events=tuple(events), fixes_rejected=rejected, adapted=adapted)

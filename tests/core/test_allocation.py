@@ -561,3 +561,23 @@ def test_arbitrary_geometry_kkt_and_never_worse_than_references(data):
         assert f <= objective(B, ref, t) + REL * max(1.0, t @ t)
     if a.tau_bar_net >= 1e-6 * float(np.max(np.abs(B) * hi)):
         assert_kkt(B, lo, hi, res.tau, t)
+
+
+def test_row_weights_give_the_weighted_optimum_and_report_unweighted_figures():
+    """With weights w the allocator solves min ‖diag(w)(Bτ − τ_net)‖² (checked against BVLS on the weighted
+    problem) and reports the physical achieved force and residual."""
+    profile = load_profile("usna-openwater")
+    w = np.array([1.0, 1.0, 3.0])
+    alloc = Allocator(profile.B, 0.0, profile.tau_max, weights=w)
+    rng = np.random.default_rng(12)
+    for _ in range(300):
+        t = rng.normal(scale=200.0, size=3)
+        r = alloc.solve(t)
+        ref = lsq_linear(w[:, None] * profile.B, w * t, bounds=(0.0, profile.tau_max), method="bvls", tol=1e-12)
+        ours = np.sum((w * (profile.B @ r.tau - t)) ** 2)
+        theirs = np.sum((w * (profile.B @ ref.x - t)) ** 2)
+        assert ours <= theirs + 1e-9 * max(1.0, theirs)
+        assert np.allclose(r.tau_net_achieved, profile.B @ r.tau, atol=1e-9)
+        assert r.residual == pytest.approx(np.linalg.norm(profile.B @ r.tau - t), abs=1e-9)
+    with pytest.raises(InputError, match="weights"):
+        Allocator(profile.B, 0.0, profile.tau_max, weights=[1.0, 0.0, 1.0])
