@@ -51,6 +51,7 @@ EXIT_PREFLIGHT = 3  # a device did not answer as it must before the start
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
 MOTOR_FAULT_GRACE_S = 0.5  # a motor fault that lasts this long (clock s) aborts the run
+MOTOR_FAULT_GRACE_WALL_S = 0.25  # and at least this long in wall time, for a mock run K× faster on a busy host
 
 
 @dataclass(frozen=True)
@@ -382,7 +383,7 @@ class MissionRun:
                 fault_since = tick if fault_since is None else fault_since
                 names = [prof.thrusters[i].name for i, f in enumerate(motor_faults) if f]
                 text = f"motor controller fault: thrusters {', '.join(names)} not answering"
-                if tick - fault_since >= MOTOR_FAULT_GRACE_S:
+                if tick - fault_since >= max(MOTOR_FAULT_GRACE_S, MOTOR_FAULT_GRACE_WALL_S * cfg.speed):
                     if text not in faults:
                         faults.append(text)
                     exit_code, reason = EXIT_ABORTED, text
