@@ -10,7 +10,8 @@ runner = CliRunner()
 
 
 def test_bench_json_shape():
-    result = runner.invoke(app, ["bench", "--json", "--samples", "15", "--repeats", "1", "--seed", "3"])
+    result = runner.invoke(app, ["bench", "--json", "--section", "allocation", "--samples", "15", "--repeats", "1",
+                                 "--seed", "3"])
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     assert (report["samples"], report["repeats"], report["seed"]) == (15, 1, 3)
@@ -31,8 +32,18 @@ def test_bench_json_shape():
 
 
 def test_bench_table_and_unknown_section():
-    result = runner.invoke(app, ["bench", "--samples", "5", "--repeats", "1"])
+    result = runner.invoke(app, ["bench", "--section", "allocation", "--samples", "5", "--repeats", "1"])
     assert result.exit_code == 0, result.output
     assert "clarabel" in result.stdout and "bvls" in result.stdout and "p99" in result.stdout
     bad = runner.invoke(app, ["bench", "--section", "nope", "--samples", "5"])
     assert bad.exit_code == 2 and "nope" in bad.output
+
+
+def test_bench_control_section_measures_the_step_against_a_baseline():
+    result = runner.invoke(app, ["bench", "--json", "--section", "control", "--samples", "20", "--repeats", "1"])
+    assert result.exit_code == 0, result.output
+    (section,) = json.loads(result.stdout)["sections"]
+    rows = {r["allocator"]: r for r in section["rows"]}
+    assert set(rows) == {"asvops", "clarabel"}
+    assert rows["asvops"]["ratio_median"] == 1.0 and rows["clarabel"]["median_us"] > 0
+    assert section["checks"][0]["name"].startswith("control step")

@@ -49,12 +49,14 @@ def test_monitor_gps_json_fixes_on_stdout_rejections_on_stderr():
     for r in records:
         assert {"time", "lat", "lon", "quality", "sats", "hdop"} <= set(r)
         assert r["lat"] == pytest.approx(ORIGIN[0], abs=1e-6) and r["lon"] == pytest.approx(ORIGIN[1], abs=1e-6)
-        assert (r["quality"], r["sats"], r["hdop"]) == (2, 9, 0.9)
+        # a fix whose GGA was garbled by the injected faults comes from the RMC alone: no satellites or HDOP
+        assert r["quality"] == 2 and r["sats"] in (9, None) and r["hdop"] in (0.9, None)
         assert r["time"] is not None
         if "T" in r["time"]:
             assert dt.datetime.fromisoformat(r["time"]).tzinfo is not None
         else:
             dt.time.fromisoformat(r["time"])  # before the first RMC: no date yet
+    assert any((r["sats"], r["hdop"]) == (9, 0.9) for r in records)
     rejects = json_lines(proc.stderr)
     reasons = {r["reason"] for r in rejects}
     assert "checksum" in reasons and reasons <= {"checksum", "garbage", "partial", "truncated"}
