@@ -823,10 +823,10 @@ class Allocator:
                 and (flags := t.flags).c_contiguous and flags.writeable):
             t = np.array(as_array(tau_net, "tau_net", (3,), finite=False), dtype=np.float64, order="C")
         if tau0 is not None:
-            tau0 = as_array(tau0, "tau0", (self.n,))
-            if not np.all(np.isfinite(t)):
-                raise InputError(f"tau_net: contains NaN or infinity: {t!r}")
-            self._tau[:] = tau0
+            if not (type(tau0) is np.ndarray and tau0.shape == (self.n,) and tau0.dtype == np.float64
+                    and math.isfinite(tau0.sum())):  # the loop's own previous τ passes this cheaply
+                tau0 = as_array(tau0, "tau0", (self.n,))
+            self._tau[:] = tau0  # a non-finite τ_net is refused by the kernel (InputError below)
         elif not self.warm_start:
             self._tau[:] = self._cold
         cap = self.max_iter if max_iter is None else int(max_iter)

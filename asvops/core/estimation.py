@@ -308,7 +308,9 @@ def kalman_update_position(params: KalmanParams, state: KalmanState, t: float, n
         ax, ay = (north, ax[1], var, 0.0, v0), (east, ay[1], var, 0.0, v0)
     else:
         ax, ay = _correct(ax, ix, var), _correct(ay, iy, var)
-    return replace(state, t_pos=t, ax=ax, ay=ay, pos_counts=_counts_after(state.pos_counts, result)), result
+    # the constructor, not dataclasses.replace: this is the loop's hot path
+    return KalmanState(t, ax, ay, state.t_hdg, state.hd, _counts_after(state.pos_counts, result),
+                       state.hdg_counts), result
 
 
 def kalman_update_heading(params: KalmanParams, state: KalmanState, t: float,
@@ -337,7 +339,8 @@ def kalman_update_heading(params: KalmanParams, state: KalmanState, t: float,
     else:
         hd = _correct(hd, innovation, var)
         hd = (wrap_angle(hd[0]),) + hd[1:]
-    return replace(state, t_hdg=t, hd=hd, hdg_counts=_counts_after(state.hdg_counts, result)), result
+    return KalmanState(state.t_pos, state.ax, state.ay, t, hd, state.pos_counts,
+                       _counts_after(state.hdg_counts, result)), result
 
 
 def kalman_estimate(params: KalmanParams, state: KalmanState, t: float) -> StateEstimate | None:
