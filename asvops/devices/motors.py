@@ -13,8 +13,6 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 from asvops.devices.port import Tap, tapped_opener
-from asvops.devices import rabbit as _rabbit
-from asvops.devices import roboteq as _roboteq
 from asvops.devices.rabbit import RabbitHub
 from asvops.devices.roboteq import AX3500, MotorBank, ThrusterWiring
 from asvops.devices.thrust_map import ThrustMap
@@ -127,7 +125,7 @@ def open_motors(profile, kind: str, urls: Sequence[str], *, tap_for: Callable[[s
                 settings = {} if port is None else dict(baudrate=port.baudrate, bytesize=port.bytesize,
                                                         parity=port.parity, stopbits=port.stopbits)
                 ctl = AX3500(url, name=name, keepalive_period=min(0.25, 0.25 / time_scale),
-                             opener=tapped_opener(tap_for(name), _roboteq._open), **settings)
+                             opener=tapped_opener(tap_for(name)), **settings)
                 controllers.append(ctl)
                 ctl.enter_serial_mode()
             bank = MotorBank(controllers, wiring, maps)
@@ -143,7 +141,7 @@ def open_motors(profile, kind: str, urls: Sequence[str], *, tap_for: Callable[[s
         port = profile.devices.rabbit
         settings = {} if port is None else dict(baudrate=port.baudrate, bytesize=port.bytesize, parity=port.parity,
                                                 stopbits=port.stopbits)
-        hub = RabbitHub(urls[0], len(profile.thrusters), name="rabbit", opener=tapped_opener(tap_for("rabbit"), _rabbit._open),
+        hub = RabbitHub(urls[0], len(profile.thrusters), name="rabbit", opener=tapped_opener(tap_for("rabbit")),
                         **settings)
         return HubMotors(hub, maps)
     raise DeviceError(f"unknown motor wiring {kind!r}; expected roboteq or rabbit")

@@ -41,6 +41,7 @@ __all__ = [
     "TappedPort",
     "tapped_opener",
     "open_port",
+    "open_url",
 ]
 
 log = logging.getLogger(__name__)
@@ -64,6 +65,16 @@ class SerialSettings:
     def __str__(self) -> str:
         stop = int(self.stopbits) if float(self.stopbits).is_integer() else self.stopbits
         return f"{self.baudrate} {self.bytesize}{self.parity}{stop}"
+
+
+def open_url(url: str, **kw: object) -> serial.SerialBase:
+    """``serial_for_url(url, **kw)`` with every failure as a DeviceError naming the port (the motor drivers'
+    opener; :func:`open_port` is the same with typed settings)."""
+    try:
+        return serial.serial_for_url(url, **kw)
+    except (serial.SerialException, ValueError, OSError, termios.error) as e:
+        # termios.error: Linux refuses line settings a port (e.g. a pty left in another mode) cannot take
+        raise DeviceError(f"{url}: cannot open serial port: {e}") from None
 
 
 def open_port(
@@ -130,7 +141,7 @@ class TappedPort:
         setattr(self._port, name, value)
 
 
-def tapped_opener(tap: Tap | None, opener: Callable[..., serial.SerialBase] = serial.serial_for_url):
+def tapped_opener(tap: Tap | None, opener: Callable[..., serial.SerialBase] = open_url):
     """An ``opener`` for the motor drivers that wraps the port they open in a :class:`TappedPort`."""
     if tap is None:
         return opener

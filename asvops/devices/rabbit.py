@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import logging
 import math
-import termios
 import threading
 import time
 from collections import OrderedDict, deque
@@ -32,6 +31,7 @@ import serial
 
 from asvops.devices.nmea import checksum, frame
 from asvops.devices.thrust_map import PERMILLE_FULL_SCALE, ThrustMap
+from asvops.devices.port import open_url
 from asvops.errors import DeviceError, InputError, ShapeError
 
 log = logging.getLogger(__name__)
@@ -157,12 +157,7 @@ class HubEvent:
     detail: str
 
 
-def _open(url: str, **kw: object) -> serial.SerialBase:
-    try:
-        return serial.serial_for_url(url, **kw)
-    except (serial.SerialException, ValueError, OSError, termios.error) as e:
-        # termios.error: Linux refuses line settings a port (e.g. a pty left in another mode) cannot take
-        raise DeviceError(f"{url}: cannot open serial port: {e}") from None
+_open = open_url
 
 
 class RabbitHub:

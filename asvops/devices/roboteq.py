@@ -24,7 +24,6 @@ Threads and timing (what the control loop sees):
 from __future__ import annotations
 
 import logging
-import termios
 import threading
 import time
 from collections import deque
@@ -35,6 +34,7 @@ import numpy as np
 import serial
 
 from asvops.devices.thrust_map import AX3500_FULL_SCALE, ThrustMap
+from asvops.devices.port import open_url
 from asvops.errors import DeviceError, InputError, ShapeError
 
 log = logging.getLogger(__name__)
@@ -197,12 +197,7 @@ class _Channel:
     acked_at: float = 0.0                     # monotonic time of the last '+' for this channel
 
 
-def _open(url: str, **kw: object) -> serial.SerialBase:
-    try:
-        return serial.serial_for_url(url, **kw)
-    except (serial.SerialException, ValueError, OSError, termios.error) as e:
-        # termios.error: Linux refuses line settings a port (e.g. a pty left in another mode) cannot take
-        raise DeviceError(f"{url}: cannot open serial port: {e}") from None
+_open = open_url
 
 
 class AX3500:
