@@ -190,6 +190,9 @@ def mission(
     report = summary.__dict__
     if as_json:
         print_json(report)
+    elif summary.cycles == 0:  # stopped before the loop ran: only the reason matters
+        (out if summary.exit_code == 0 else err).print(f"{m.name}: {summary.reason}", soft_wrap=True)
+        out.print(f"recording: {summary.recording}")
     else:
         table = Table(title=f"{m.name}: {summary.reason}")
         table.add_column("")

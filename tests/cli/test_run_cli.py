@@ -124,3 +124,22 @@ def test_a_gps_dropout_zeroes_thrust_and_resumes(tmp_path):
     assert held, "no cycle held for the stale position"
     commands = {t: m for _, t, m in rec.messages([T.MOTORS_COMMAND])}
     assert all(np.all(np.array(commands[t]["tau_N"]) == 0) for t in held if t in commands)
+
+
+def test_unplugged_hardware_fails_preflight_clearly(tmp_path):
+    text = (Path(__file__).resolve().parents[2] / "profiles" / "usna-tank.toml").read_text()
+    text = text.replace('url = "/dev/ttyUSB0"', f'url = "{tmp_path}/no-gps"')
+    (tmp_path / "boat.toml").write_text(text)
+    proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--profile",
+                           str(tmp_path / "boat.toml"), "--no-dashboard", "--log-dir", str(tmp_path / "logs")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 3
+    assert "pre-flight failed" in proc.stderr and f"{tmp_path}/no-gps" in proc.stderr
+    assert "Traceback" not in proc.stderr + proc.stdout
+
+
+def test_bad_arguments_are_usage_errors(tmp_path):
+    for args in (["--speed", "0", "--mock"], ["--speed", "5"], ["--wiring", "can"], ["--method", "x"]):
+        proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", *args,
+                               "--log-dir", str(tmp_path)], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, (args, proc.stderr)
