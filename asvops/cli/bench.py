@@ -211,11 +211,65 @@ def sim_section(opts: BenchOptions) -> SectionResult:
     return result
 
 
+def recorder_section(opts: BenchOptions) -> SectionResult:
+    """The loop's cycle (step + the messages it records) with the MCAP recorder running, against the same cycle
+    with no recording, side by side on the same inputs. The recorder's writer thread competes for the
+    interpreter, so its cost shows up here, not only in the writes."""
+    import tempfile
+    from pathlib import Path
+
+    from asvops.recording.writer import Recorder
+    from asvops.runtime import records
+    from asvops.profiles import load_mission
+    from asvops.runtime.config import plan_mission, step_params
+    from asvops.runtime.step import Fix, HeadingFix, Inputs, initial_step_state, step
+    from asvops.sim import simulate
+
+    mission = load_mission("paper-sim-move")
+    profile = mission.profile()
+    run = simulate(profile, mission)
+    ticks = run.t[: max(2, min(len(run.t), opts.samples * 2))]
+    reference = plan_mission(profile, mission.waypoints_ned(), [w.hold_s for w in mission.waypoints], run.pose[0])
+    params = step_params(profile, mission, reference, 0.0)
+    inputs = [Inputs((Fix(float(t), float(p[0]), float(p[1])),), (HeadingFix(float(t), float(p[2])),))
+              for t, p in zip(ticks, run.pose)]
+    result = SectionResult(columns=[("case", "cycle"), ("median_us", "med µs"), ("p99_us", "p99 µs"),
+                                    ("ratio_median", "×median"), ("messages", "messages")])
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, recording in (("step only", False), ("step + recording", True)):
+            times: list[int] = []
+            written = 0
+            for rep in range(opts.repeats):
+                rec = Recorder(Path(tmp) / f"bench-{label[:4]}-{rep}.mcap", metadata={"mission": mission.name}) \
+                    if recording else None
+                state = initial_step_state(params, profile.drag)
+                for k, (t, inp) in enumerate(zip(ticks, inputs)):
+                    t0 = time.perf_counter_ns()
+                    state, out = step(params, state, inp, float(t))
+                    if rec is not None:
+                        for topic, msg in records.tick_messages(k, float(t), int(t * 1e9), float(t), inp, out, out.tau,
+                                                                np.zeros(len(out.tau), dtype=int), "bench",
+                                                                0.0, 0.0, False):
+                            rec.write(topic, int(t * 1e9) + 1, msg)
+                    times.append(time.perf_counter_ns() - t0)
+                if rec is not None:
+                    rec.close()
+                    written += rec.messages_written
+            med, p99 = _percentiles(times)
+            base = result.rows[0]["median_us"] if result.rows else med
+            result.rows.append({"case": label, "median_us": med, "p99_us": p99, "ratio_median": med / base,
+                                "messages": written})
+    result.notes.append("the recording cycle builds and queues the 8 per-cycle messages; the writer thread "
+                        "serialises, compresses and syncs them meanwhile.")
+    return result
+
+
 SECTIONS: list[Section] = [
     Section("allocation", "Thrust allocation: one solve (24)-(25), warm-started where the method can",
             allocation_section),
     Section("control", "One control step: estimator, reference, controller, allocator", control_section),
     Section("sim", "Closed-loop simulation speed", sim_section),
+    Section("recorder", "Recorder cost: one loop cycle with and without the MCAP recording", recorder_section),
 ]
 
 

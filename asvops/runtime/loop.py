@@ -455,19 +455,10 @@ class MissionRun:
 
     def _record_tick(self, index: int, tick: float, started: float, inputs: Inputs, out: StepOutput,
                      tau: np.ndarray, commands: np.ndarray, step_s: float, jitter: float, overrun: bool) -> None:
-        w = self._write
-        w(records.INPUTS, tick, records.step_inputs(tick, inputs))
-        if out.estimate is not None:
-            w(records.ESTIMATE, tick, records.estimate(out.estimate))
-            w(records.POSE, tick, records.pose(self._ns(tick), out.estimate.p))
-        w(records.REFERENCE, tick, records.reference(out.reference, out.phase))
-        if out.control is not None:
-            w(records.TRACKING, tick, records.tracking(tick, out.control, out.hold))
-        if out.allocation is not None:
-            w(records.ALLOCATION, tick, records.allocation(tick, out.allocation))
-        w(records.COMMAND, tick, records.motor_command(tick, tau, commands, self.config.ports.wiring, index))
+        for topic, message in records.tick_messages(index, tick, self._ns(tick), started, inputs, out, tau, commands,
+                                                    self.config.ports.wiring, step_s, jitter, overrun):
+            self._write(topic, tick, message)
         self._command_seq = index + 1
-        w(records.TIMING, tick, records.timing(index, tick, started, step_s, jitter, overrun))
 
     def _update_status(self, out: StepOutput, gps_info: str, jitter: float, step_s: float, missed: int,
                        faults: list[str]) -> None:

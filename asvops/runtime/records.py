@@ -81,6 +81,24 @@ def timing(tick_index: int, tick: float, started: float, step_s: float, jitter_s
 plan = T.plan
 
 
+def tick_messages(index: int, tick: float, t_ns: int, started: float, inputs, out, tau, commands, wiring: str,
+                  step_s: float, jitter_s: float, overrun: bool) -> list[tuple[str, dict]]:
+    """Every message one control cycle records: its inputs (for reruns), estimate and pose, reference,
+    tracking, allocation, the command sent and the cycle's timing."""
+    msgs = [(INPUTS, step_inputs(tick, inputs))]
+    if out.estimate is not None:
+        msgs.append((ESTIMATE, estimate(out.estimate)))
+        msgs.append((POSE, pose(t_ns, out.estimate.p)))
+    msgs.append((REFERENCE, reference(out.reference, out.phase)))
+    if out.control is not None:
+        msgs.append((TRACKING, tracking(tick, out.control, out.hold)))
+    if out.allocation is not None:
+        msgs.append((ALLOCATION, allocation(tick, out.allocation)))
+    msgs.append((COMMAND, motor_command(tick, tau, commands, wiring, index)))
+    msgs.append((TIMING, timing(index, tick, started, step_s, jitter_s, overrun)))
+    return msgs
+
+
 def summary(s) -> dict:
     d = asdict(s)
     out = T.run_summary(s.duration_s, s.reason, s.exit_code,

@@ -47,3 +47,12 @@ def test_bench_control_section_measures_the_step_against_a_baseline():
     assert set(rows) == {"asvops", "clarabel"}
     assert rows["asvops"]["ratio_median"] == 1.0 and rows["clarabel"]["median_us"] > 0
     assert section["checks"][0]["name"].startswith("control step")
+
+
+def test_bench_recorder_section_compares_with_and_without_recording():
+    result = runner.invoke(app, ["bench", "--json", "--section", "recorder", "--samples", "10", "--repeats", "1"])
+    assert result.exit_code == 0, result.output
+    (section,) = json.loads(result.stdout)["sections"]
+    rows = {r["case"]: r for r in section["rows"]}
+    assert rows["step only"]["messages"] == 0 and rows["step + recording"]["messages"] >= 8 * 20
+    assert rows["step only"]["ratio_median"] == 1.0
