@@ -143,3 +143,25 @@ def test_bad_arguments_are_usage_errors(tmp_path):
         proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", *args,
                                "--log-dir", str(tmp_path)], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, (args, proc.stderr)
+
+
+def test_sigkill_leaves_a_recording_salvageable_to_about_a_second_before(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock",
+                             "--no-dashboard", "--log-dir", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    t_line = None
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if line.startswith("t=") and "leg 1 of 1" in line:  # a status line: "t=   12.3s leg 1 of 1 …"
+            t_line = float(line[2:line.index("s")])
+            break
+    assert t_line is not None, "the run never reached its first leg"
+    time.sleep(3.0)
+    proc.kill()  # SIGKILL: no handler runs, nothing is closed
+    proc.communicate(timeout=30)
+    rec = the_recording(tmp_path)
+    assert not rec.complete
+    last_tick = max(m["t_tick"] for _, _, m in rec.messages([T.LOOP_TIMING]))
+    # killed about t_line + 3 s (clock = wall at speed 1): all but the last ~second must be there
+    assert last_tick >= t_line + 3.0 - 1.6, (t_line, last_tick, rec.salvage_note)
