@@ -238,16 +238,13 @@ class MissionRun:
         timeout = cfg.preflight_timeout_s
         progress = self.on_progress
 
-        def queue_size() -> int:
-            return 4096
-
         self.gps = GpsDriver(cfg.ports.gps, baudrate=dev.gps.baudrate, bytesize=dev.gps.bytesize,
                              parity=dev.gps.parity, stopbits=dev.gps.stopbits, name="gps",
                              require_checksum=dev.gps_require_checksum, clock=self.clock.now,
-                             queue_size=queue_size(), tap=self._tap("gps"), reconnect_interval=0.5)
+                             queue_size=4096, tap=self._tap("gps"), reconnect_interval=0.5)
         self.compass = CompassDriver(cfg.ports.compass, baudrate=dev.compass.baudrate, bytesize=dev.compass.bytesize,
                                      parity=dev.compass.parity, stopbits=dev.compass.stopbits, name="compass",
-                                     clock=self.clock.now, queue_size=queue_size(), tap=self._tap("compass"),
+                                     clock=self.clock.now, queue_size=4096, tap=self._tap("compass"),
                                      reconnect_interval=0.5)
         self.gps.start()
         self.compass.start()
