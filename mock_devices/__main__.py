@@ -102,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"schedule a fault (repeatable); kinds: {', '.join(FAULT_KINDS)}")
     r.add_argument("--faults", metavar="FILE", help="a TOML file of [[fault]] tables")
     r.add_argument("--log", metavar="FILE", help="write events (fault starts and ends…) here as JSON lines")
+    r.add_argument("--io-log", metavar="FILE",
+                   help="write every byte in and out here with monotonic-clock times (for latency benchmarks)")
     r.add_argument("--duration", type=_positive, metavar="S", help="stop after S simulated seconds")
     r.add_argument("--exit-with-parent", action="store_true", help="stop when the parent process dies")
     r.add_argument("--quiet", action="store_true", help="no event lines on stderr")
@@ -130,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             compass_noise_deg=args.compass_noise, gps_rate_hz=args.gps_rate, compass_rate_hz=args.compass_rate,
             gps_sentences=sentences, compass_sentence=args.compass_sentence, seed=args.seed, origin=args.origin,
             declination_deg=args.declination, start=args.start, faults=tuple(faults),
-            ports_file=args.ports_file, link_dir=args.link_dir, log_path=args.log)
+            ports_file=args.ports_file, link_dir=args.link_dir, log_path=args.log, io_log_path=args.io_log)
         vessel = MockVessel(args.profile, args.mission, options)
     except (AsvopsError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)

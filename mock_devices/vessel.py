@@ -127,8 +127,10 @@ class VesselOptions:
     magnetic ``compass_reference``, else HDT). Geometry: ``origin`` (lat, lon; required when there is no mission
     or the mission's origin is the first fix), ``declination_deg`` (without a mission), ``start`` (north m,
     east m, heading deg; default the mission's). Serving: ``wiring``, ``speed``, ``step_s`` (simulated),
-    ``poll_s`` (wall), ``faults``, ``ports_file``, ``link_dir``, ``log_path``, ``utc0`` (GPS time at t = 0;
-    default the wall clock at start).
+    ``poll_s`` (wall), ``faults``, ``ports_file``, ``link_dir``, ``log_path``, ``io_log_path`` (every
+    byte in and out, one line per chunk: ``monotonic_ns device rx|tx hex``, for latency measurements: the
+    monotonic clock is the one every process on the machine shares), ``utc0`` (GPS time at t = 0; default the
+    wall clock at start).
     """
 
     wiring: str | None = None
@@ -163,6 +165,7 @@ class VesselOptions:
     ports_file: Path | str | None = None
     link_dir: Path | str | None = None
     log_path: Path | str | None = None
+    io_log_path: Path | str | None = None
 
 
 @dataclass(frozen=True)
@@ -192,6 +195,7 @@ class _Device:
         self.tx = bytearray()
         self.dropped = 0
         self.paths: list[str] = []  # every path it had, the current one last
+        self.on_io: Callable[[str, str, bytes], object] | None = None  # (device, "rx"|"tx", bytes), as it happens
 
     @property
     def path(self) -> str | None:
@@ -238,6 +242,8 @@ class _Device:
                 return b""
             raise
         _append(self.rx, data)
+        if self.on_io is not None and data:
+            self.on_io(self.name, "rx", data)
         return data
 
     def write(self, data: bytes) -> None:
@@ -247,6 +253,8 @@ class _Device:
             self.dropped += len(data)
             return
         _append(self.tx, data)
+        if self.on_io is not None:
+            self.on_io(self.name, "tx", data)
         try:
             n = os.write(self.pty.master, data)
         except (BlockingIOError, InterruptedError):
@@ -406,6 +414,7 @@ class MockVessel:
         self._wall0: float | None = None
         self._stopped = False
         self._log_file = None
+        self._io_log = None
         self._links: dict[str, Path] = {}
         self._made_link_dir = False
         self.ports_file = Path(options.ports_file) if options.ports_file is not None else None
@@ -449,6 +458,10 @@ class MockVessel:
             try:
                 if self.options.log_path is not None:
                     self._log_file = open(self.options.log_path, "w", encoding="utf-8")
+                if self.options.io_log_path is not None:
+                    self._io_log = open(self.options.io_log_path, "w", encoding="ascii")
+                    for dev in self.devices.values():
+                        dev.on_io = self._log_io
                 for dev in self.devices.values():
                     dev.open()
                 if self.link_dir is not None:
@@ -509,6 +522,12 @@ class MockVessel:
             if self._log_file is not None:
                 self._log_file.close()
                 self._log_file = None
+            if self._io_log is not None:
+                self._io_log.close()
+                self._io_log = None
+
+    def _log_io(self, device: str, direction: str, data: bytes) -> None:
+        self._io_log.write(f"{time.monotonic_ns()} {device} {direction} {data.hex()}\n")
 
     def __enter__(self) -> MockVessel:
         self.start()
@@ -648,7 +667,7 @@ class MockVessel:
                 ready: list[int] = []
                 if fds:
                     try:
-                        ready = select.select(list(fds), [], [], self.options.poll_s)[0]
+                        ready = select.select(list(fds), [], [], self._timeout())[0]
                     except (OSError, ValueError):
                         ready = []
                 else:
@@ -675,6 +694,16 @@ class MockVessel:
         except BaseException as e:  # noqa: BLE001 - recorded for the owner, who decides
             self.error = e
             log.exception("mock vessel loop failed")
+
+    def _timeout(self) -> float:
+        """Wall seconds to wait for input: the poll period, or less to wake for the next GPS epoch (a real
+        receiver's output is locked to its PPS, so the mock's should not jitter by a poll period)."""
+        if self._wall0 is None:
+            return self.options.poll_s
+        # the epoch goes out on the first plant step at or past it, and a step needs a whole dt behind us
+        t_sim = max(self._gps_next / self.gps_rate_hz, self._state.t + self.options.step_s)
+        wake = self._wall0 + t_sim / self.speed
+        return min(self.options.poll_s, max(0.0, wake - time.monotonic()))
 
     def _advance(self, now: float) -> None:
         """Step the plant up to ``now`` in fixed steps, emitting sensor output as it passes each epoch."""

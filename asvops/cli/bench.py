@@ -11,6 +11,7 @@ ratios, and rerun with more ``--samples`` before believing a p99.
 
 from __future__ import annotations
 
+import bisect
 import math
 import time
 from collections.abc import Callable
@@ -264,12 +265,143 @@ def recorder_section(opts: BenchOptions) -> SectionResult:
     return result
 
 
+# --------------------------------------------------------------------------------------------------------
+# latency: a GPS sentence written by the mock → the motor command it causes, back at the mock, over ptys
+
+def _io_log(path) -> list[tuple[int, str, str, bytes]]:
+    rows = []
+    for line in open(path, encoding="ascii"):
+        ns, device, direction, data = line.split()
+        rows.append((int(ns), device, direction, bytes.fromhex(data)))
+    return rows
+
+
+def _arrival_of(rx: list[tuple[int, bytes]], after_ns: int, wanted: bytes) -> int | None:
+    """When the bytes ``wanted`` are complete in the stream ``rx`` of (time, chunk), looking from ``after_ns``."""
+    buf = b""
+    for t, chunk in rx:
+        if t < after_ns:
+            continue
+        buf += chunk
+        if wanted in buf:
+            return t
+        if len(buf) > 4096:
+            return None
+    return None
+
+
+def measure_latency(rate_hz: float, seconds: float, profile_name: str = "usna-tank",
+                    mission_name: str = "tank-setpoint") -> dict:
+    """Run the real loop against the mock vessel (a child process, real ptys, real-time) for ``seconds`` and
+    time every fix that changed a command: from the mock writing the GPS epoch to the last changed AX3500
+    command (its exact ``!Ann`` bytes) arriving at the mock. Both ends read the machine's monotonic clock."""
+    import tempfile
+    import threading
+    from dataclasses import replace
+    from pathlib import Path
+
+    from asvops.cli.run import MockVessel
+    from asvops.devices.roboteq import command_bytes
+    from asvops.profiles import load_mission
+    from asvops.recording import topics as T
+    from asvops.recording.reader import open_recording
+    from asvops.runtime.loop import MissionRun, Ports, RunConfig
+
+    mission = load_mission(mission_name)
+    profile = replace(load_profile(profile_name), rate_hz=float(rate_hz))
+    with tempfile.TemporaryDirectory() as tmp:
+        io_path, log_path = Path(tmp) / "io.log", Path(tmp) / "run.mcap"
+        vessel = MockVessel(str(profile.source), str(mission.source), 1.0, "roboteq", ["--io-log", str(io_path)])
+        try:
+            run = MissionRun(RunConfig(mission=mission, profile=profile, ports=Ports.from_mock(vessel.ports()),
+                                       log_path=log_path, mock=True))
+            timer = threading.Timer(seconds + 5.0, run.request_stop, ("benchmark over", 0))  # + pre-flight
+            timer.start()
+            try:
+                summary = run.execute()
+            finally:
+                timer.cancel()
+        finally:
+            vessel.close()
+        rec = open_recording(log_path)
+        base_ns = int(run.clock.to_monotonic(0.0) * 1e9)
+        to_ns = lambda t: base_ns + int(round(t * 1e9))  # noqa: E731 - the loop clock at speed 1, in ns
+        ticks: dict[float, dict] = {}
+        for topic, _, msg in rec.messages([T.LOOP_INPUTS, T.LOOP_TIMING, T.MOTORS_COMMAND]):
+            if topic == T.LOOP_INPUTS:
+                t, fixes, _ = T.decode_step_inputs(msg)
+                ticks.setdefault(t, {})["fixes"] = fixes
+            else:
+                ticks.setdefault(float(msg["t_tick" if topic == T.LOOP_TIMING else "t"]), {})[topic] = msg
+        io = _io_log(io_path)
+    gps_writes = [t for t, dev, d, _ in io if dev == "gps" and d == "tx"]
+    rx = {}
+    for t, dev, d, data in io:
+        if dev.startswith("roboteq") and d == "rx":
+            rx.setdefault(dev, []).append((t, data))
+    wiring = profile.thrusters
+    latencies, waits, to_loop, to_mock, unchanged, previous = [], [], [], [], 0, None
+    for t_tick in sorted(ticks):
+        m = ticks[t_tick]
+        if T.MOTORS_COMMAND not in m or "fixes" not in m:
+            continue
+        counts = m[T.MOTORS_COMMAND]["commands"]
+        fixes = m["fixes"]
+        changed = [i for i in range(len(counts)) if previous is not None and counts[i] != previous[i]]
+        previous = counts
+        if not fixes or T.LOOP_TIMING not in m:
+            continue
+        if not changed:
+            unchanged += 1
+            continue
+        arrival_ns = to_ns(fixes[-1][0])
+        j = bisect.bisect_right(gps_writes, arrival_ns) - 1
+        if j < 0:
+            continue
+        start_ns = to_ns(m[T.LOOP_TIMING]["t_wall_start"])
+        ends = [_arrival_of(rx.get(f"roboteq{wiring[i].controller}", []), start_ns,
+                            command_bytes(wiring[i].channel, int(counts[i]), reverse=not wiring[i].forward_upper))
+                for i in changed]
+        if any(e is None for e in ends):
+            continue
+        latencies.append((max(ends) - gps_writes[j]) / 1e6)
+        waits.append((start_ns - arrival_ns) / 1e6)
+        to_loop.append((arrival_ns - gps_writes[j]) / 1e6)
+        to_mock.append((max(ends) - start_ns) / 1e6)
+    lat = np.array(latencies) if latencies else np.array([math.nan])
+    return {"rate_hz": rate_hz, "cycles": summary.cycles, "missed": summary.missed_cycles, "samples": len(latencies),
+            "unchanged": unchanged, "median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99)),
+            "max_ms": float(np.max(lat)), **{f"{k}_{q}_ms": float(np.percentile(v, p)) if v else math.nan
+                                             for k, v in (("in", to_loop), ("wait", waits), ("out", to_mock))
+                                             for q, p in (("median", 50), ("p99", 99))}}
+
+
+def latency_section(opts: BenchOptions) -> SectionResult:
+    """GPS sentence → motor command over real ptys, at 10 and 50 Hz (the run mission loop with its recorder,
+    the mock vessel in its own process)."""
+    seconds = min(60.0, max(4.0, opts.samples / 50))
+    result = SectionResult(columns=[("rate_hz", "loop Hz"), ("cycles", "cycles"), ("missed", "missed"),
+                                    ("samples", "fixes timed"), ("median_ms", "median ms"), ("p99_ms", "p99 ms"),
+                                    ("max_ms", "max ms"), ("in_p99_ms", "p99 in"), ("wait_p99_ms", "p99 wait"),
+                                    ("out_p99_ms", "p99 out")])
+    for rate in (10.0, 50.0):
+        result.rows.append(measure_latency(rate, seconds))
+    result.checks = [_check(f"latency p99 at {r['rate_hz']:g} Hz, ms", r["p99_ms"], 5.0) for r in result.rows]
+    result.checks.append(_check("missed cycles at 50 Hz", result.rows[1]["missed"], 0))
+    result.notes.append(f"{seconds:g} s of real time per rate (--samples / 50); usna-tank on AX3500s, GPS 10 Hz. "
+                        "A fix is timed when it changed a command. p99 of the parts: in = mock → reader thread, wait = in the queue "
+                        "until the tick, out = tick start → the command bytes at the mock.")
+    return result
+
+
 SECTIONS: list[Section] = [
     Section("allocation", "Thrust allocation: one solve (24)-(25), warm-started where the method can",
             allocation_section),
     Section("control", "One control step: estimator, reference, controller, allocator", control_section),
     Section("sim", "Closed-loop simulation speed", sim_section),
     Section("recorder", "Recorder cost: one loop cycle with and without the MCAP recording", recorder_section),
+    Section("latency", "Latency: GPS sentence at the mock → motor command at the mock, over ptys",
+            latency_section),
 ]
 
 

@@ -140,10 +140,7 @@ def mission(
     try:
         if mock:
             vessel = MockVessel(str(prof.source), str(m.source), speed, wiring, list(mock_arg))
-            paths = vessel.ports()
-            kind = "rabbit" if "rabbit" in paths else "roboteq"
-            motors = (paths["rabbit"],) if kind == "rabbit" else tuple(paths["roboteq"])
-            ports = Ports(paths["gps"], paths["compass"], motors, kind)
+            ports = Ports.from_mock(vessel.ports())
         else:
             ports = Ports.from_profile(prof, wiring)
         live = None

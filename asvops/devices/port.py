@@ -391,15 +391,20 @@ class NmeaPortReader:
         self._stop.wait(self.reconnect_interval)
 
     def _handle(self, data: bytes, t: float) -> None:
-        with self._changed:
-            decoded = self._reader.feed(data)
+        # line by line, so the first sentence of a burst (a GPS epoch's GGA) is out before the rest is parsed
+        start = 0
+        while start < len(data):
+            end = data.find(b"\n", start) + 1 or len(data)
+            with self._changed:
+                decoded = self._reader.feed(data[start:end])
+                for d in decoded:
+                    if d.message is not None:
+                        self._latest[type(d.message)] = (d.message, t)
+                self._on_chunk(decoded, t)
+                self._changed.notify_all()
             for d in decoded:
-                if d.message is not None:
-                    self._latest[type(d.message)] = (d.message, t)
-            self._on_chunk(decoded, t)
-            self._changed.notify_all()
-        for d in decoded:
-            self._publish(Received(t, self.name, d.sentence, d.message))
+                self._publish(Received(t, self.name, d.sentence, d.message))
+            start = end
 
     def _on_chunk(self, decoded: list, t: float) -> None:
         """Hook for subclasses, called under the lock after each chunk."""

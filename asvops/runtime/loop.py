@@ -2,9 +2,14 @@
 
 Threads: one reader per sensor port (the drivers), one writer per motor controller (the drivers), the
 recorder's writer, and this loop on the calling thread, on a monotonic deadline schedule (tick k at
-t0 + k·T, never drifting; a tick that is already past is skipped and counted as missed). The loop never waits
+A + k·T, never drifting; a tick that is already past is skipped and counted as missed). The loop never waits
 on the recorder or on a port: it drains what the readers queued, runs the pure step, hands the command to
 the motor drivers and the records to the recorder.
+
+Latency from a GPS fix to the thrusters: the anchor A follows the fixes' arrival phase (clock.PhaseAligner),
+so each fix arrives an eighth of a period before a tick, and a fix arriving in the last quarter period before
+its tick starts the tick at once (the tick time is then the start time, which the recording keeps, so a rerun
+is unchanged). Without that, a fix would wait up to a whole period for its tick.
 
 Safety: whenever the step holds (stale or bad inputs), an external reason holds (a streak of overruns, a
 motor fault), or the run stops for any reason, every thruster gets zero in that same cycle, and an event
@@ -16,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 import queue
+import sys
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -38,7 +44,7 @@ from asvops.errors import AsvopsError, DeviceError
 from asvops.geo import LocalFrame
 from asvops.profiles import Mission, Profile
 from asvops.runtime import records
-from asvops.runtime.clock import LoopClock
+from asvops.runtime.clock import LoopClock, PhaseAligner
 from asvops.runtime.config import plan_mission, step_params
 from asvops.runtime.intake import heading_fix, position_fix
 from asvops.runtime.step import Inputs, StepOutput, initial_step_state, step
@@ -52,6 +58,7 @@ EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
 MOTOR_FAULT_GRACE_S = 0.5  # a motor fault that lasts this long (clock s) aborts the run
 MOTOR_FAULT_GRACE_WALL_S = 0.25  # and at least this long in wall time, for a mock run K× faster on a busy host
+SWITCH_INTERVAL_S = 2e-4  # see MissionRun.execute
 
 
 @dataclass(frozen=True)
@@ -75,6 +82,13 @@ class Ports:
             motors = tuple(p.url for p in d.roboteq)
         return cls(d.gps.url, d.compass.url, motors, kind)
 
+    @classmethod
+    def from_mock(cls, paths: dict) -> "Ports":
+        """From a mock vessel's ports file: {"gps": …, "compass": …, "roboteq": [...]} or "rabbit": …."""
+        if "rabbit" in paths:
+            return cls(paths["gps"], paths["compass"], (paths["rabbit"],), "rabbit")
+        return cls(paths["gps"], paths["compass"], tuple(paths["roboteq"]), "roboteq")
+
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -88,6 +102,7 @@ class RunConfig:
     method: str = "feasible"
     preflight_timeout_s: float = 20.0  # clock seconds for the GPS and compass checks
     recorder_factory: Callable[..., object] | None = None  # None: the MCAP recorder
+    align_to_gps: bool = True  # move the tick schedule's phase to just after the GPS fixes (PhaseAligner)
 
 
 @dataclass
@@ -148,6 +163,7 @@ class MissionRun:
         self.status_period_s = status_period_s
         self.clock = LoopClock(config.speed)
         self._stop = threading.Event()
+        self._wake = threading.Event()  # set by a stop request and by every new GPS fix
         self._stop_reason: tuple[str, int] | None = None
         self.gps: GpsDriver | None = None
         self.compass: CompassDriver | None = None
@@ -158,6 +174,7 @@ class MissionRun:
         self.frame: LocalFrame | None = None
         self._epoch_ns = time.time_ns()
         self._command_seq = 0
+        self._preflight_arrivals: list[float] = []
 
     # -- control from outside (signal handlers) --------------------------------------------------------------
     def request_stop(self, reason: str, exit_code: int) -> None:
@@ -165,6 +182,7 @@ class MissionRun:
         if self._stop_reason is None:
             self._stop_reason = (reason, exit_code)
         self._stop.set()
+        self._wake.set()
         motors = self.motors
         if motors is not None:  # do not wait for the loop to wake: zero now
             try:
@@ -213,6 +231,10 @@ class MissionRun:
         self.recorder = factory(cfg.log_file if cfg.log_file is not None else cfg.log_path, metadata=metadata,
                                 attachments=attachments)
         self.status.recording = str(cfg.log_path)
+        # CPython hands the interpreter lock to a waiting thread only after this interval (default 5 ms): the
+        # recorder's encoding would then hold up the motor writers and the loop by up to that much
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         try:
             try:
                 reference_args = self._preflight()
@@ -231,6 +253,7 @@ class MissionRun:
             raise
         finally:
             self._close_devices()
+            sys.setswitchinterval(switch_interval)
 
     def _preflight(self):
         cfg, prof = self.config, self.config.profile
@@ -241,7 +264,8 @@ class MissionRun:
         self.gps = GpsDriver(cfg.ports.gps, baudrate=dev.gps.baudrate, bytesize=dev.gps.bytesize,
                              parity=dev.gps.parity, stopbits=dev.gps.stopbits, name="gps",
                              require_checksum=dev.gps_require_checksum, clock=self.clock.now,
-                             queue_size=4096, tap=self._tap("gps"), reconnect_interval=0.5)
+                             queue_size=4096, tap=self._tap("gps"), reconnect_interval=0.5,
+                             on_receive=self._on_gps)
         self.compass = CompassDriver(cfg.ports.compass, baudrate=dev.compass.baudrate, bytesize=dev.compass.bytesize,
                                      parity=dev.compass.parity, stopbits=dev.compass.stopbits, name="compass",
                                      clock=self.clock.now, queue_size=4096, tap=self._tap("compass"),
@@ -314,6 +338,7 @@ class MissionRun:
         if not cfg.mock and self.confirm is not None:
             if not self.confirm(f"Start {m.name} on the water with {prof.name}?"):
                 raise AsvopsError("start not confirmed")
+        self._preflight_arrivals = [t for t, _ in recent]
         return reference, start
 
     def _drain(self, device) -> list[Received]:
@@ -351,12 +376,22 @@ class MissionRun:
         k = 0
         exit_code, reason = EXIT_COMPLETED, "mission complete"
         zero = np.zeros(prof.B.shape[1])
+        # the schedule is t_k = anchor + k·T; only the anchor moves, to put ticks just after the fixes arrive
+        anchor = t_start
+        # a fix arriving in the last quarter period before its tick starts the tick (_wait_for_tick); the
+        # aligner keeps the fixes there, an eighth of a period early, so a late fix still makes its tick
+        aligner = PhaseAligner(period, period / 8) if cfg.align_to_gps else None
+        if aligner is not None:  # lock on from the first tick: the pre-flight already saw the fixes' phase
+            for a in self._preflight_arrivals:
+                aligner.observe(a)
+            anchor += aligner.shift(anchor) or 0.0
         while True:
-            tick = t_start + k * period
-            if self.clock.wait_until(tick, self._stop):
+            scheduled = anchor + k * period
+            if self._wait_for_tick(scheduled, period / 4 if aligner is not None else 0.0):
                 break
             wall_start = self.clock.now()
-            jitter = wall_start - tick
+            tick = min(scheduled, wall_start)  # a fix that arrives just before its tick starts it at once
+            jitter = wall_start - scheduled
             # measurements since the last tick
             fixes, headings = [], []
             for item in self._drain(self.gps):
@@ -364,6 +399,8 @@ class MissionRun:
                 if isinstance(msg, NmeaFix) and not msg.repeat:
                     fix = position_fix(frame, msg, item.time, last_psi, arm)
                     fixes.append(fix)
+                    if aligner is not None:
+                        aligner.observe(item.time)
                     self._record_fix(item.time, msg)
                     last_fix_info = f"q{msg.quality} {msg.satellites} sats HDOP {msg.hdop}"
             for item in self._drain(self.compass):
@@ -426,13 +463,18 @@ class MissionRun:
                 break
             # timing: an overrun is a cycle whose work ran past the next tick
             done = self.clock.now()
-            if done > tick + period:
+            if done > scheduled + period:
                 overrun_streak += 1
-                skipped = int((done - tick) // period)
+                skipped = int((done - scheduled) // period)
                 missed += skipped
                 k += skipped
             else:
                 overrun_streak = 0
+            shift = aligner.shift(anchor) if aligner is not None and fixes else None
+            if shift is not None:
+                anchor += shift
+                self._event("debug", f"tick phase moved {shift / cfg.speed * 1e3:+.2f} ms to follow the GPS "
+                            "fix arrivals", tick)
             if done - last_status >= self.status_period_s * cfg.speed:
                 last_status = done
                 self._update_status(out, last_fix_info, jitter, step_s, missed, faults)
@@ -443,6 +485,22 @@ class MissionRun:
         self._stop_everything()
         self._event("info" if exit_code == 0 else "warning", f"run ended: {reason}")
         return self._finish(exit_code, reason, errors, cycles, missed, saturated, held, faults)
+
+    def _wait_for_tick(self, tick: float, early: float) -> bool:
+        """Sleep until clock time ``tick``, or until a GPS fix arrives within ``early`` of it (then return at
+        once, so the fix is used the moment it is there). True when the run was told to stop."""
+        while True:
+            left = tick - self.clock.now()
+            if self._stop.is_set() or left <= 0:
+                return self._stop.is_set()
+            if self._wake.wait(self.clock.wall(left)):
+                self._wake.clear()
+                if not self._stop.is_set() and self.clock.now() >= tick - early:
+                    return False
+
+    def _on_gps(self, item) -> None:
+        if isinstance(item, Received) and isinstance(item.message, NmeaFix) and not item.message.repeat:
+            self._wake.set()
 
     def _record_fix(self, t: float, fix: NmeaFix) -> None:
         self._write(records.GPS_DETAIL, t, records.gps_detail(t, fix))

@@ -56,3 +56,16 @@ def test_bench_recorder_section_compares_with_and_without_recording():
     rows = {r["case"]: r for r in section["rows"]}
     assert rows["step only"]["messages"] == 0 and rows["step + recording"]["messages"] >= 8 * 20
     assert rows["step only"]["ratio_median"] == 1.0
+
+
+def test_bench_latency_section_times_fixes_through_the_mock():
+    result = runner.invoke(app, ["bench", "--json", "--section", "latency", "--samples", "100", "--repeats", "1"])
+    assert result.exit_code == 0, result.output
+    (section,) = json.loads(result.stdout)["sections"]
+    assert [r["rate_hz"] for r in section["rows"]] == [10.0, 50.0]
+    for row in section["rows"]:
+        assert row["cycles"] > 0 and row["samples"] >= 5, row
+        assert 0.0 < row["median_ms"] <= row["p99_ms"] <= row["max_ms"], row
+        # the parts add up to the whole, sample by sample, so their medians bracket it loosely
+        assert row["in_median_ms"] + row["out_median_ms"] < row["p99_ms"] + row["wait_p99_ms"] + 1e-9
+    assert {c["name"] for c in section["checks"]} >= {"missed cycles at 50 Hz"}
