@@ -190,7 +190,8 @@ def mission(
         (out if summary.exit_code == 0 else err).print(f"{m.name}: {summary.reason}", soft_wrap=True)
         out.print(f"recording: {summary.recording}")
     else:
-        table = Table(title=f"{m.name}: {summary.reason}")
+        table = Table(title=f"{m.name}: {summary.reason}",
+                      caption="error: estimate − reference; final: the mean over the last 5 s")
         table.add_column("")
         for axis in ("north (m)", "east (m)", "heading (°)"):
             table.add_column(axis, justify="right")

@@ -58,6 +58,7 @@ EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
 MOTOR_FAULT_GRACE_S = 0.5  # a motor fault that lasts this long (clock s) aborts the run
 MOTOR_FAULT_GRACE_WALL_S = 0.25  # and at least this long in wall time, for a mock run K× faster on a busy host
+FINAL_WINDOW_S = 5.0  # the summary's final error is the mean error over the run's last 5 s
 SWITCH_INTERVAL_S = 2e-4  # see MissionRun.execute
 
 
@@ -328,9 +329,12 @@ class MissionRun:
             self.frame = m.frame(last.lat, last.lon)
         else:
             self.frame = m.frame()
-        n, e = self.frame.to_ned(last.lat, last.lon)
+        # the start of the plan: the mean of the pre-flight's recent fixes (a single 1 Hz fix with 1 m noise
+        # would start the reference up to metres away from where the estimate settles)
         psi = self.frame.heading(float(sample.value.degrees), sample.value.reference)
-        start = np.array([float(n), float(e), psi])
+        ned = np.array([(p.north, p.east) for p in (position_fix(self.frame, f, t, psi, dev.lever_arm_m)
+                                                      for t, f in recent)])
+        start = np.array([float(ned[:, 0].mean()), float(ned[:, 1].mean()), psi])
         reference = plan_mission(prof, m.waypoints_ned(self.frame), [w.hold_s for w in m.waypoints], start,
                                  cfg.method)
         progress("plan", f"{len(reference.legs)} legs, {reference.duration:.0f} s, from ({start[0]:.1f} m, "
@@ -581,9 +585,11 @@ class MissionRun:
             e = np.array(errors)
             max_err = {a: float(np.max(np.abs(e[:, i]))) * scale[i] for i, a in enumerate(axes)}
             rms = {a: float(np.sqrt(np.mean(e[:, i] ** 2))) * scale[i] for i, a in enumerate(axes)}
-            final = {a: float(abs(e[-1, i])) * scale[i] for i, a in enumerate(axes)}
+            # the final error: the mean over the last FINAL_WINDOW_S, so one noisy fix does not decide it
+            last = e[-max(1, int(round(FINAL_WINDOW_S * self.config.profile.rate_hz))):].mean(axis=0)
+            final = {a: float(abs(last[i])) * scale[i] for i, a in enumerate(axes)}
             m = self.config.mission
-            within = bool(math.hypot(e[-1, 0], e[-1, 1]) <= m.tolerance_m and final["heading"] <= m.tolerance_deg)
+            within = bool(math.hypot(last[0], last[1]) <= m.tolerance_m and final["heading"] <= m.tolerance_deg)
         else:
             max_err = rms = {a: None for a in axes}
             final, within = None, None
