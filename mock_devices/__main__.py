@@ -84,7 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="GPS noise, m RMS per axis (default: 1.0 for usna-openwater, else 0)")
     s.add_argument("--gps-noise-tau", type=_non_negative, default=0.0, metavar="S",
                    help="correlation time of the GPS error in s (Gauss-Markov; 0: white noise) [0]")
-    s.add_argument("--compass-noise", type=_non_negative, default=0.0, metavar="DEG")
+    s.add_argument("--compass-noise", type=_non_negative, default=0.1, metavar="DEG",
+                   help="RMS heading noise (default 0.1: a live C100's last-digit jitter)")
     s.add_argument("--gps-rate", type=_positive, metavar="HZ", help="default: the profile's devices.gps.rate_hz")
     s.add_argument("--compass-rate", type=_positive, metavar="HZ",
                    help="default: the profile's devices.compass.rate_hz")

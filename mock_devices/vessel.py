@@ -145,7 +145,7 @@ class VesselOptions:
     wind_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gps_noise_m: float | None = None
     gps_noise_tau_s: float = 0.0
-    compass_noise_deg: float = 0.0
+    compass_noise_deg: float = 0.1  # a C100 jitters in its last digit (0.1°); a frozen one does not
     gps_rate_hz: float | None = None
     compass_rate_hz: float | None = None
     gps_sentences: tuple[str, ...] = ("GGA", "RMC", "VTG", "GST")

@@ -79,6 +79,8 @@ def _dashboard(s: Status) -> Table:
         t.add_row("position", f"N {s.pose[0]:8.2f} m   E {s.pose[1]:8.2f} m   ψ {math.degrees(s.pose[2]):6.1f}°")
     if s.error:
         t.add_row("error", f"N {s.error[0]:+7.2f} m   E {s.error[1]:+7.2f} m   ψ {math.degrees(s.error[2]):+6.1f}°")
+    if s.degraded:
+        t.add_row("[yellow]DEGRADED[/]", f"[yellow]{s.degraded}[/]")
     if s.tau_net:
         mag = math.sqrt(sum(x * x for x in s.tau_net))
         t.add_row("τ_net", f"({s.tau_net[0]:+.1f}, {s.tau_net[1]:+.1f}, {s.tau_net[2]:+.1f})  "
@@ -103,6 +105,7 @@ def _dashboard(s: Status) -> Table:
 def _plain(s: Status) -> str:
     e = s.error or (math.nan, math.nan, math.nan)
     hold = f" HOLD: {s.hold}" if s.hold else ""
+    hold += f" DEGRADED: {s.degraded}" if s.degraded else ""
     return (f"t={s.t:7.1f}s {s.phase:<28} err N {e[0]:+.2f} E {e[1]:+.2f} m ψ {math.degrees(e[2]):+.1f}° "
             f"max τ {max(s.tau, default=0.0):.1f} N{hold}")
 

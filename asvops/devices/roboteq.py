@@ -337,7 +337,13 @@ class AX3500:
         deadline = time.monotonic() + self.reply_timeout
         while True:
             r = parse_reply(sent, bytes(buf), n_values)
-            if r.status != INCOMPLETE or time.monotonic() >= deadline:
+            if r.status != INCOMPLETE:
+                break
+            if time.monotonic() >= deadline:
+                # the answer may have been waiting while this thread was not scheduled (a busy machine, another
+                # thread holding the interpreter): look once more before calling the controller silent
+                buf += self._read_available()
+                r = parse_reply(sent, bytes(buf), n_values)
                 break
             try:
                 buf += self.serial.read(max(1, self.serial.in_waiting))

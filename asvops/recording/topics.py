@@ -332,7 +332,15 @@ SCHEMAS: dict[str, dict] = {
         "north": _string("The frame's x axis: true or magnetic north"),
         "declination_deg": _number("Magnetic declination, east positive, degrees"),
         "duration_s": _number("Planned mission time including holds, s"),
-    }),
+        "first_waypoint": _integer("Index of the mission waypoint the plan goes to first (a re-plan: > 0 "
+                                   "when waypoints are behind)", minimum=0),
+        "holds_s": _numbers("Hold time of each planned waypoint, s"),
+        "disabled_thrusters": {"type": "array", "items": {"type": "integer", "minimum": 0},
+                               "description": "Thrusters left out of the allocation (lost), 0-based"},
+        "time_limit_s": _number("Mission time left at t_start, s (null: none)"),
+        "reason": _string("Why this plan was made: the start, or a thruster loss"),
+    }, required=("t_start", "start_pose", "method", "origin_lat", "origin_lon", "north", "declination_deg",
+                 "duration_s")),
     SUMMARY: _object(SUMMARY, "Written once, when the run ends", {
         "duration_s": _number("Length of the run, s"),
         "reason": _string("Why the run ended"),
@@ -605,8 +613,17 @@ def run_summary(duration_s: float | None, reason: str, exit_code: int | None,
 
 
 def plan(t_start: float, start_pose: Any, method: str, origin_lat: float, origin_lon: float, north: str,
-         declination_deg: float, duration_s: float) -> dict:
-    """An ``asvops.Plan``: the measured start pose and frame the run's reference was planned from."""
-    return {"t_start": float(t_start), "start_pose": _floats(start_pose, "start_pose", 3), "method": str(method),
-            "origin_lat": _opt(origin_lat), "origin_lon": _opt(origin_lon), "north": str(north),
-            "declination_deg": _opt(declination_deg), "duration_s": _opt(duration_s)}
+         declination_deg: float, duration_s: float, *, first_waypoint: int = 0,
+         holds_s: Iterable[float] | None = None, disabled_thrusters: Iterable[int] = (),
+         time_limit_s: float | None = None, reason: str = "start") -> dict:
+    """An ``asvops.Plan``: the measured start pose and frame the run's reference was planned from; a re-plan
+    (a thruster lost) adds which waypoints and holds remain, the thrusters left out and the time left."""
+    out = {"t_start": float(t_start), "start_pose": _floats(start_pose, "start_pose", 3), "method": str(method),
+           "origin_lat": _opt(origin_lat), "origin_lon": _opt(origin_lon), "north": str(north),
+           "declination_deg": _opt(declination_deg), "duration_s": _opt(duration_s),
+           "first_waypoint": int(first_waypoint), "disabled_thrusters": sorted(int(i) for i in disabled_thrusters),
+           "time_limit_s": None if time_limit_s is None or not math.isfinite(time_limit_s) else float(time_limit_s),
+           "reason": str(reason)}
+    if holds_s is not None:
+        out["holds_s"] = _floats(list(holds_s), "holds_s")
+    return out

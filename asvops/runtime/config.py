@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -41,11 +42,29 @@ def plan_mission(profile: Profile, waypoints_ned: np.ndarray, holds: list[float]
     return plan_reference(vessel_limits(profile, tau_max), np.asarray(start_pose, float), wps, method)
 
 
-def make_allocator(profile: Profile, method: str = "active_set") -> Allocator:
-    """The profile's allocator: (24) with its row weights (ones: the paper's unweighted problem)."""
+def make_allocator(profile: Profile, method: str = "active_set", tau_max: np.ndarray | None = None) -> Allocator:
+    """The profile's allocator: (24) with its row weights (ones: the paper's unweighted problem); ``tau_max``
+    replaces the profile's bounds (0 for a thruster that is lost)."""
     w = profile.gains.allocation_weights
-    return Allocator(profile.B, 0.0, profile.tau_max, method=method,
+    return Allocator(profile.B, 0.0, profile.tau_max if tau_max is None else tau_max, method=method,
                      weights=None if np.all(w == 1.0) else w)
+
+
+def reduced_tau_max(profile: Profile, disabled: Iterable[int]) -> np.ndarray:
+    """τ_max with the ``disabled`` thrusters' bounds at 0."""
+    tau_max = np.array(profile.tau_max, dtype=float)
+    tau_max[list(disabled)] = 0.0
+    return tau_max
+
+
+def remaining_mission(phase_kind: str, phase_index: int, phase_t_end: float, tr: float,
+                      holds: Sequence[float]) -> tuple[int, list[float]]:
+    """What is left of a mission at reference time ``tr`` in phase (kind, index): the first waypoint still to
+    reach or hold, and the holds from there (the current hold shortened by the time already held)."""
+    holds = [float(h) for h in holds[phase_index:]]
+    if phase_kind == "hold":
+        holds[0] = max(0.0, float(phase_t_end) - tr)
+    return phase_index, holds
 
 
 def step_params(profile: Profile, mission: Mission, reference: Reference, t_start: float, *,

@@ -33,7 +33,7 @@ import numpy as np
 
 from asvops import __version__
 from asvops.core.model import wrap_angle
-from asvops.core.thrusters import positively_spans
+from asvops.core.thrusters import positively_spans, tau_bar_net
 from asvops.devices.compass import CompassDriver
 from asvops.devices.gps import GpsDriver
 from asvops.devices.motors import Motors, open_motors
@@ -45,7 +45,7 @@ from asvops.geo import LocalFrame
 from asvops.profiles import Mission, Profile
 from asvops.runtime import records
 from asvops.runtime.clock import LoopClock, PhaseAligner
-from asvops.runtime.config import plan_mission, step_params
+from asvops.runtime.config import make_allocator, plan_mission, reduced_tau_max, remaining_mission, step_params
 from asvops.runtime.intake import heading_fix, position_fix
 from asvops.runtime.step import Inputs, StepOutput, initial_step_state, step
 
@@ -128,6 +128,7 @@ class Status:
     step_us: float = 0.0
     missed: int = 0
     faults: list[str] = field(default_factory=list)
+    degraded: str | None = None  # thrusters lost: what capability is left
     recording: str = ""
     recording_bytes: int = 0
 
@@ -261,6 +262,10 @@ class MissionRun:
         dev = prof.devices
         timeout = cfg.preflight_timeout_s
         progress = self.on_progress
+        # build (load the compiled kernel of) the allocator before any port is open: it holds the interpreter
+        # for a moment, which the motor drivers' threads must not have to wait out
+        self._allocator = make_allocator(prof)
+        self._allocator.solve(np.zeros(3))
 
         self.gps = GpsDriver(cfg.ports.gps, baudrate=dev.gps.baudrate, bytesize=dev.gps.bytesize,
                              parity=dev.gps.parity, stopbits=dev.gps.stopbits, name="gps",
@@ -335,8 +340,10 @@ class MissionRun:
         ned = np.array([(p.north, p.east) for p in (position_fix(self.frame, f, t, psi, dev.lever_arm_m)
                                                       for t, f in recent)])
         start = np.array([float(ned[:, 0].mean()), float(ned[:, 1].mean()), psi])
-        reference = plan_mission(prof, m.waypoints_ned(self.frame), [w.hold_s for w in m.waypoints], start,
-                                 cfg.method)
+        self._waypoints = m.waypoints_ned(self.frame)
+        self._holds = self._holds_now = [float(w.hold_s) for w in m.waypoints]
+        self._first = 0  # the first mission waypoint of the current plan
+        reference = plan_mission(prof, self._waypoints, self._holds, start, cfg.method)
         progress("plan", f"{len(reference.legs)} legs, {reference.duration:.0f} s, from ({start[0]:.1f} m, "
                  f"{start[1]:.1f} m, {math.degrees(start[2]):.0f}°)", True)
         if not cfg.mock and self.confirm is not None:
@@ -359,7 +366,7 @@ class MissionRun:
     def _loop(self, reference, start) -> RunSummary:
         cfg, prof = self.config, self.config.profile
         period = 1.0 / prof.rate_hz
-        params = step_params(prof, cfg.mission, reference, 0.0)  # builds (compiles) the allocator: before t_start
+        params = step_params(prof, cfg.mission, reference, 0.0, allocator=self._allocator)
         t_start = self.clock.now()
         params = replace(params, t_start=t_start)
         state = initial_step_state(params, np.minimum(prof.drag, prof.drag_bound))
@@ -367,7 +374,8 @@ class MissionRun:
         arm = prof.devices.lever_arm_m
         self._write(records.PLAN, t_start, records.plan(t_start, start.tolist(), cfg.method,
                                                          frame.lat0, frame.lon0, frame.north, frame.declination_deg,
-                                                         reference.duration))
+                                                         reference.duration, holds_s=self._holds,
+                                                         time_limit_s=params.time_limit_s))
         self._event("info", f"mission {cfg.mission.name} started: {len(reference.legs)} legs, "
                     f"{reference.duration:.0f} s planned")
         errors: list[np.ndarray] = []
@@ -377,6 +385,8 @@ class MissionRun:
         faults: list[str] = []
         last_status = -math.inf
         fault_since: float | None = None
+        lost: set[int] = set()  # thrusters dropped from the allocation for the rest of the run
+        last_out: StepOutput | None = None
         k = 0
         exit_code, reason = EXIT_COMPLETED, "mission complete"
         zero = np.zeros(prof.B.shape[1])
@@ -416,19 +426,25 @@ class MissionRun:
                     self._write(records.HEADING, item.time, records.heading(item.time, msg.degrees, msg.reference, h.psi))
             hold = None
             motor_faults = self.motors.faults()
-            if any(motor_faults):
+            failing = [i for i, f in enumerate(motor_faults) if f and i not in lost]
+            if failing:
                 # one missed echo is not a dead controller: act when the fault has lasted the grace time
                 fault_since = tick if fault_since is None else fault_since
-                names = [prof.thrusters[i].name for i, f in enumerate(motor_faults) if f]
-                text = f"motor controller fault: thrusters {', '.join(names)} not answering"
-                if tick - fault_since >= max(MOTOR_FAULT_GRACE_S, MOTOR_FAULT_GRACE_WALL_S * cfg.speed):
-                    if text not in faults:
-                        faults.append(text)
-                    exit_code, reason = EXIT_ABORTED, text
-                    self._event("error", f"abort: {text}", tick)
-                    self.motors.stop_all(wait=0.0)
-                    break
-                hold = text
+                names = ", ".join(prof.thrusters[i].name for i in failing)
+                text = f"motor controller fault: thrusters {names} not answering"
+                if tick - fault_since < max(MOTOR_FAULT_GRACE_S, MOTOR_FAULT_GRACE_WALL_S * cfg.speed):
+                    hold = text
+                else:
+                    fault_since = None
+                    faults.append(text)
+                    lost.update(failing)
+                    replanned = self._replan(params, state, last_out, tick, lost, text)
+                    if isinstance(replanned, str):
+                        exit_code, reason = EXIT_ABORTED, f"{text}; {replanned}"
+                        self._event("error", f"abort: {reason}", tick)
+                        self.motors.stop_all(wait=0.0)
+                        break
+                    params, state = replanned
             else:
                 fault_since = None
             if overrun_streak >= prof.safety.overrun_streak:
@@ -442,6 +458,7 @@ class MissionRun:
             t0 = time.perf_counter()
             state, out = step(params, state, inputs, tick)
             step_s = time.perf_counter() - t0
+            last_out = out
             tau = out.tau if out.abort is None else zero
             commands = self.motors.command(tau)
             self._record_tick(k, tick, wall_start, inputs, out, tau, commands, step_s, jitter, overrun_streak > 0)
@@ -477,8 +494,9 @@ class MissionRun:
             shift = aligner.shift(anchor) if aligner is not None and fixes else None
             if shift is not None:
                 anchor += shift
-                self._event("debug", f"tick phase moved {shift / cfg.speed * 1e3:+.2f} ms to follow the GPS "
-                            "fix arrivals", tick)
+                if abs(shift) > period / 8:  # the small moves that follow arrival jitter are not news
+                    self._event("info", f"tick phase moved {shift / cfg.speed * 1e3:+.1f} ms to follow the GPS "
+                                "fix arrivals", tick)
             if done - last_status >= self.status_period_s * cfg.speed:
                 last_status = done
                 self._update_status(out, last_fix_info, jitter, step_s, missed, faults)
@@ -489,6 +507,47 @@ class MissionRun:
         self._stop_everything()
         self._event("info" if exit_code == 0 else "warning", f"run ended: {reason}")
         return self._finish(exit_code, reason, errors, cycles, missed, saturated, held, faults)
+
+    def _replan(self, params, state, last_out: StepOutput | None, tick: float, lost: set[int],
+                why: str):
+        """Thruster loss, as dynamic positioning handles it: leave the ``lost`` thrusters out of the allocation
+        and, if the rest still positively span R³, plan what is left of the mission from the current estimate
+        with the reduced capability. Returns (params, state) for this tick on, or the reason it cannot go on."""
+        cfg, prof = self.config, self.config.profile
+        tau_max = reduced_tau_max(prof, lost)
+        names = ", ".join(prof.thrusters[i].name for i in sorted(lost))
+        if not positively_spans(prof.B, tau_max):
+            return f"without {names} the thrusters no longer positively span R³"
+        if last_out is None or last_out.estimate is None:
+            return "no position estimate to re-plan from"
+        tr = tick - params.t_start
+        ph = params.reference.phase(tr)
+        first, holds = remaining_mission(ph.kind, ph.index, ph.t_end, tr, self._holds_now)
+        start = np.array(last_out.estimate.p, dtype=float)
+        try:
+            reference = plan_mission(prof, self._waypoints[self._first + first:], holds, start, cfg.method,
+                                     tau_max=tau_max)
+        except AsvopsError as exc:
+            return f"the rest of the mission cannot be planned without {names}: {exc}"
+        time_left = params.time_limit_s - tr
+        params = replace(params, reference=reference, t_start=tick, time_limit_s=time_left,
+                         allocator=make_allocator(prof, tau_max=tau_max))
+        state = replace(state, tau=np.minimum(state.tau, tau_max))
+        self._first += first
+        self._holds_now = holds
+        was, now = prof.tau_bar_net, tau_bar_net(prof.B, tau_max)
+        f = self.frame
+        self._write(records.PLAN, tick, records.plan(tick, start.tolist(), cfg.method, f.lat0, f.lon0, f.north,
+                                                     f.declination_deg, reference.duration,
+                                                     first_waypoint=self._first, holds_s=holds,
+                                                     disabled_thrusters=lost, time_limit_s=time_left,
+                                                     reason=why))
+        self._event("warning", f"{why}: {names} left out of the allocation; the rest of the mission "
+                    f"({len(reference.legs)} legs, {reference.duration:.0f} s) re-planned from "
+                    f"({start[0]:.1f} m, {start[1]:.1f} m) with τ̄_net {now:.1f} N (was {was:.1f} N)", tick)
+        self.status.tau_bar_net = now
+        self.status.degraded = f"without {names}: τ̄_net {now:.1f} of {was:.1f} N"
+        return params, state
 
     def _wait_for_tick(self, tick: float, early: float) -> bool:
         """Sleep until clock time ``tick``, or until a GPS fix arrives within ``early`` of it (then return at

@@ -15,6 +15,7 @@ the reason in the output; leaving the geofence or passing the time limit aborts 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,6 +89,7 @@ class StepParams:
     requirements: FixRequirements = FixRequirements()
     max_position_age_s: float = 3.0
     max_heading_age_s: float = 1.0
+    max_frozen_heading_s: float = math.inf  # the same heading, to the last bit, for longer: the compass is stuck
     geofence_radius_m: float = math.inf
     time_limit_s: float = math.inf
     freeze_when_unattainable: bool = True
@@ -104,6 +106,7 @@ class StepState:
     t_prev: float | None = None
     hold: str | None = "waiting for the first position and heading"  # why thrust is zero, or None
     last_fix_problem: str | None = None
+    heading_run: tuple[float, float, float, int] | None = None  # identical readings: ψ, first, last, count
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +125,15 @@ class StepOutput:
     events: tuple[tuple[str, str], ...]  # (level, text): holds starting and ending, rejected fixes, aborts
     fixes_rejected: int
     adapted: bool
+
+
+FROZEN_MIN_READINGS = 10  # a slow compass repeating itself a few times by chance is not frozen
+_NUMBER = re.compile(r"\d+(\.\d*)?")
+
+
+def _kind(hold: str | None) -> str | None:
+    """A hold reason without its numbers: "position is 3.2 s old" and "… 3.3 s old" are one hold."""
+    return None if hold is None else _NUMBER.sub("#", hold)
 
 
 def initial_step_state(params: StepParams, d_hat0: np.ndarray) -> StepState:
@@ -158,9 +170,11 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
             if problem != fix_problem:
                 events.append(("warning", f"GPS fix rejected: {problem}"))
         fix_problem = problem
+    run = state.heading_run
     for h in inputs.headings:
         if math.isfinite(h.psi):
             est, _ = update_hdg(ep, est, h.t, h.psi)
+            run = (run[0], run[1], h.t, run[3] + 1) if run is not None and run[0] == h.psi else (h.psi, h.t, h.t, 1)
 
     estimate = estimate_at(ep, est, t)
     tr = t - params.t_start
@@ -176,6 +190,10 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
         hold = f"position is {estimate.position_age:.1f} s old (limit {params.max_position_age_s:g} s){why}"
     elif estimate.heading_age > params.max_heading_age_s:
         hold = f"heading is {estimate.heading_age:.1f} s old (limit {params.max_heading_age_s:g} s)"
+    elif run is not None and run[2] - run[1] > params.max_frozen_heading_s and run[3] >= FROZEN_MIN_READINGS:
+        # a real compass jitters in its last digit; one that repeats itself exactly has stopped measuring
+        hold = (f"compass frozen: {math.degrees(run[0]) % 360:.1f}° unchanged for {run[2] - run[1]:.1f} s "
+                f"(limit {params.max_frozen_heading_s:g} s)")
     if hold is None and inputs.hold is not None:
         hold = inputs.hold
     if estimate is not None and math.hypot(estimate.p[0], estimate.p[1]) > params.geofence_radius_m:
@@ -205,7 +223,7 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
     else:
         tau = allocation.tau
 
-    if hold != state.hold:
+    if _kind(hold) != _kind(state.hold):  # a new reason, not the same one with a larger age
         if hold is not None:
             events.append(("warning", f"thrust zeroed: {hold}"))
         elif state.hold is not None:
@@ -213,7 +231,7 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
     if abort is not None:
         events.append(("error", f"abort: {abort}"))
 
-    new_state = StepState(est, ctrl_state, tau_prev, t, hold, fix_problem)
+    new_state = StepState(est, ctrl_state, tau_prev, t, hold, fix_problem, run)
     return new_state, StepOutput(t=t, tau=tau, estimate=estimate, reference=reference, phase=phase,
                                  control=control, allocation=allocation, hold=hold, abort=abort,
                                  events=tuple(events), fixes_rejected=rejected, adapted=adapted)

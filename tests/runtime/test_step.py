@@ -135,3 +135,44 @@ def test_adaptation_freezes_while_the_demand_is_unattainable(setup):
     assert out.allocation.residual > 1.0
     assert not out.adapted and np.array_equal(state.controller.d_hat, profile.drag)
     assert math.isfinite(out.allocation.residual)
+
+
+def test_a_hold_is_one_event_however_its_age_grows(setup):
+    profile, _, params = setup
+    ticks = 100.0 + np.arange(0, 120) * 0.1
+
+    def gps_gap(t):
+        fixes = () if 103.0 <= t < 108.0 else (Fix(t, 0.0, 0.0, 1, 10, 1.0),)
+        return Inputs(fixes, (HeadingFix(t, 0.0),))
+
+    _, outs = run_ticks(params, profile, gps_gap, ticks)
+    texts = [text for o in outs for _, text in o.events]
+    assert sum("thrust zeroed: position is" in x for x in texts) == 1, texts
+    assert sum("resumed (was: position is" in x for x in texts) == 1, texts
+
+
+def test_a_frozen_compass_zeroes_thrust_after_its_limit_and_resumes_when_it_moves(setup):
+    profile, _, params = setup
+    params = dataclasses.replace(params, max_frozen_heading_s=2.0)
+    ticks = 100.0 + np.arange(0, 150) * 0.1
+    rng = np.random.default_rng(4)
+    jitter = {round(t, 6): float(rng.normal(0.0, 0.002)) for t in ticks}
+
+    def compass(t):  # a live compass jitters; between 103 and 109 it repeats 0.01 rad exactly
+        psi = 0.01 if 103.0 <= t < 109.0 else jitter[round(t, 6)]
+        return Inputs((Fix(t, 0.0, 0.0, 1, 10, 1.0),), (HeadingFix(t, psi),))
+
+    _, outs = run_ticks(params, profile, compass, ticks)
+    t = np.array([o.t for o in outs])
+    frozen = np.array([o.hold is not None and "compass frozen" in o.hold for o in outs])
+    # identical readings from 103.0 on: held from the first tick more than 2 s later, until it moves at 109
+    assert not np.any(frozen[t <= 105.0 + 1e-9])
+    assert np.all(frozen[(t > 105.05) & (t < 109.0 - 1e-9)])
+    assert not np.any(frozen[t >= 109.0 - 1e-9])
+    assert all(np.all(o.tau == 0) for o, f in zip(outs, frozen) if f)
+
+
+def test_repeated_headings_do_not_hold_without_a_limit(setup):
+    profile, _, params = setup  # the default: no limit (a profile sets one)
+    _, outs = run_ticks(params, profile, still, 100.0 + np.arange(0, 80) * 0.1)
+    assert all(o.hold is None for o in outs[1:])
