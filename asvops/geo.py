@@ -11,9 +11,18 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from pyproj import Transformer
+from pyproj import Geod, Transformer
 
 from asvops.errors import InputError
+
+
+_WGS84 = Geod(ellps="WGS84")
+
+
+def geodesic_distance_m(lat0: float, lon0: float, lat: float, lon: float) -> float:
+    """The geodesic distance in metres between two points on the WGS84 ellipsoid. (The tangent plane's
+    horizontal distance collapses for points far round the globe: use this to judge "far".)"""
+    return float(_WGS84.inv(lon0, lat0, lon, lat)[2])
 
 
 def _wrap_deg(angle: float) -> float:

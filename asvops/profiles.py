@@ -7,6 +7,7 @@ Every error names the file, the key path, the value and what was expected.
 
 from __future__ import annotations
 
+import urllib.parse
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from asvops._toml_schema import Table, load_toml
 from asvops.core.model import DRAG_NAMES, RigidBody
 from asvops.core.thrusters import positively_spans, tau_bar_net, thrust_matrix
 from asvops.errors import ConfigError, InputError
+from asvops.geo import geodesic_distance_m
 
 PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
 
@@ -114,6 +116,7 @@ class Safety:
     min_satellites: int
     max_hdop: float
     overrun_streak: int  # this many overrun cycles in a row is a fault
+    max_frozen_heading_s: float = 5.0  # the compass repeating one reading exactly for longer: it is stuck
 
 
 @dataclass(frozen=True)
@@ -149,8 +152,20 @@ class Profile:
         return tau_bar_net(self.B, self.tau_max)
 
 
+# Plausibility bounds. They are far outside any real vessel, and exist so that a hostile or mistyped value (1e308
+# kg, a subnormal inertia, a gain of 1e300) is refused by name here instead of overflowing to inf or nan
+# somewhere inside the planner or the loop.
+_MAX_MASS_KG = 1e9
+_MIN_MASS_KG = 1e-3
+_MAX_INERTIA = 1e12
+_MIN_INERTIA = 1e-6
+_MAX_DRAG = 1e9
+_MIN_TAU_BAR_NET_N = 1e-6
+
+
 def _read_drag(table: Table, *, expected: str) -> np.ndarray:
-    values = [table.number(name, 0.0, check=lambda x: x >= 0.0, expected=expected) for name in DRAG_NAMES]
+    values = [table.number(name, 0.0, check=lambda x: 0.0 <= x <= _MAX_DRAG, expected=f"{expected}, at most 1e9")
+              for name in DRAG_NAMES]
     table.finish()
     return _frozen(values)
 
@@ -199,6 +214,29 @@ def _read_thruster(t: Table, index: int) -> Thruster:
 
 _PARITIES = ("N", "E", "O", "M", "S")
 
+# pyserial's URL handlers (serial.serial_for_url). A profile is data, so a URL may open a port and nothing else:
+# spy://'s "file=" option would make the profile name a file for pyserial to overwrite, and is refused.
+_URL_SCHEMES = ("loop", "socket", "rfc2217", "spy", "hwgrep", "alt", "cp2110")
+
+
+def _check_url(t: Table, url: str) -> None:
+    if not url.strip():
+        raise t.error("url", "got an empty string; expected a serial port")
+    if "://" not in url:
+        return  # a device path, e.g. /dev/ttyUSB0, COM3 or a pty
+    scheme = url.split("://", 1)[0]
+    if scheme.lower() not in _URL_SCHEMES:
+        raise t.error("url", f"got {url!r}: unknown URL scheme {scheme!r}; expected a device path or a pyserial URL "
+                      f"({', '.join(s + '://' for s in _URL_SCHEMES)})")
+    # the options exactly as pyserial's handlers read them (percent-decoded query keys)
+    try:
+        options = urllib.parse.parse_qs(urllib.parse.urlsplit(url).query, keep_blank_values=True)
+    except ValueError as exc:
+        raise t.error("url", f"got {url!r}: not a valid URL ({exc})") from None
+    if any(key.strip().lower() == "file" for key in options):
+        raise t.error("url", f"got {url!r}: the 'file' option makes pyserial write a file named by the profile; "
+                      "expected a URL that only opens a port (asvops records the raw bytes itself)")
+
 
 def _read_port(t: Table, baudrate: int, bytesize: int = 8, parity: str = "N") -> SerialPort:
     port = SerialPort(
@@ -209,8 +247,7 @@ def _read_port(t: Table, baudrate: int, bytesize: int = 8, parity: str = "N") ->
         parity=t.string("parity", parity, choices=_PARITIES),
         stopbits=t.number("stopbits", 1, check=lambda x: x in (1, 1.5, 2), expected="1, 1.5 or 2"),
     )
-    if not port.url.strip():
-        raise t.error("url", "got an empty string; expected a serial port")
+    _check_url(t, port.url)
     return port
 
 
@@ -267,14 +304,20 @@ def parse_profile(data: dict, source: str) -> Profile:
     """Validate an already-parsed TOML document as a profile (``source`` names it in errors)."""
     top = Table(data, "", source)
     name = top.string("name", Path(source).stem)
-    description = top.string("description", "")
+    description = top.string("description", "", text=True)
 
     mass = top.table("mass")
     positive = "a positive number"
-    m_u = mass.number("m_u", check=lambda x: x > 0, expected=f"{positive} (kg, surge mass incl. added mass)")
-    m_v = mass.number("m_v", check=lambda x: x > 0, expected=f"{positive} (kg, sway mass incl. added mass)")
-    m_rv = mass.number("m_rv", 0.0, expected="a number (kg·m, sway-yaw coupling)")
-    I_r = mass.number("I_r", check=lambda x: x > 0, expected=f"{positive} (kg·m², yaw inertia incl. added mass)")
+
+    def in_kg(x: float) -> bool:
+        return _MIN_MASS_KG <= x <= _MAX_MASS_KG
+
+    m_u = mass.number("m_u", check=in_kg, expected=f"{positive} (kg, surge mass incl. added mass, 1e-3..1e9)")
+    m_v = mass.number("m_v", check=in_kg, expected=f"{positive} (kg, sway mass incl. added mass, 1e-3..1e9)")
+    m_rv = mass.number("m_rv", 0.0, check=lambda x: abs(x) <= _MAX_MASS_KG,
+                       expected="a number (kg·m, sway-yaw coupling, within ±1e9)")
+    I_r = mass.number("I_r", check=lambda x: _MIN_INERTIA <= x <= _MAX_INERTIA,
+                      expected=f"{positive} (kg·m², yaw inertia incl. added mass, 1e-6..1e12)")
     mass.finish()
     try:
         body = RigidBody(m_u, m_v, m_rv, I_r)
@@ -297,12 +340,15 @@ def parse_profile(data: dict, source: str) -> Profile:
 
     control = top.table("control")
     gains = Gains(
-        kp=_frozen(control.numbers("kp", 3, check=lambda x: x > 0, expected="positive gains (1/s)", scalar_ok=True)),
-        k=_frozen(control.numbers("k", 3, check=lambda x: x > 0, expected="positive gains", scalar_ok=True)),
-        gamma=_frozen(control.numbers("gamma", 10, 1.0, check=lambda x: x > 0,
-                                      expected="positive adaptation gains", scalar_ok=True)),
-        allocation_weights=_frozen(control.numbers("allocation_weights", 3, [1.0, 1.0, 1.0], check=lambda x: x > 0,
-                                                   expected="positive weights on surge, sway and yaw")),
+        kp=_frozen(control.numbers("kp", 3, check=lambda x: 0 < x <= 1e4, expected="positive gains (1/s), at most 1e4",
+                                   scalar_ok=True)),
+        k=_frozen(control.numbers("k", 3, check=lambda x: 0 < x <= 1e9, expected="positive gains, at most 1e9",
+                                  scalar_ok=True)),
+        gamma=_frozen(control.numbers("gamma", 10, 1.0, check=lambda x: 0 < x <= 1e9,
+                                      expected="positive adaptation gains, at most 1e9", scalar_ok=True)),
+        allocation_weights=_frozen(control.numbers("allocation_weights", 3, [1.0, 1.0, 1.0],
+                                                   check=lambda x: 1e-6 <= x <= 1e6,
+                                                   expected="positive weights on surge, sway and yaw, 1e-6..1e6")),
     )
     safety = control.number("safety_factor", 0.9, check=lambda x: 0 < x <= 1, expected="a number in (0, 1]")
     rate = control.number("rate_hz", 10.0, check=lambda x: 0.1 <= x <= 1000,
@@ -312,15 +358,18 @@ def parse_profile(data: dict, source: str) -> Profile:
     est = top.table("estimation", {})
     estimation = Estimation(
         method=est.string("method", "kalman", choices=("kalman", "lowpass")),
-        sigma_pos_m=est.number("sigma_pos_m", 1.0, check=lambda x: x > 0, expected="a position noise σ in m, > 0"),
-        sigma_heading_deg=est.number("sigma_heading_deg", 1.0, check=lambda x: x > 0,
-                                     expected="a heading noise σ in degrees, > 0"),
-        q_pos=est.number("q_pos", 0.05, check=lambda x: x > 0, expected="an acceleration spectral density, m²/s³, > 0"),
-        q_heading=est.number("q_heading", 0.01, check=lambda x: x > 0,
-                             expected="a yaw acceleration spectral density, rad²/s³, > 0"),
+        # lower bounds keep σ² and q well away from underflow, where the filter's innovation covariance is singular
+        sigma_pos_m=est.number("sigma_pos_m", 1.0, check=lambda x: 1e-6 <= x <= 1e4,
+                               expected="a position noise σ in m, > 0 (1e-6..1e4)"),
+        sigma_heading_deg=est.number("sigma_heading_deg", 1.0, check=lambda x: 1e-6 <= x <= 180,
+                                     expected="a heading noise σ in degrees, > 0 (1e-6..180)"),
+        q_pos=est.number("q_pos", 0.05, check=lambda x: 1e-12 <= x <= 1e6,
+                         expected="an acceleration spectral density, m²/s³, > 0 (1e-12..1e6)"),
+        q_heading=est.number("q_heading", 0.01, check=lambda x: 1e-12 <= x <= 1e6,
+                             expected="a yaw acceleration spectral density, rad²/s³, > 0 (1e-12..1e6)"),
         gate=est.boolean("gate", True),
-        lowpass_cutoff_hz=est.number("lowpass_cutoff_hz", 0.5, check=lambda x: x > 0,
-                                     expected="a cutoff frequency in Hz, > 0"),
+        lowpass_cutoff_hz=est.number("lowpass_cutoff_hz", 0.5, check=lambda x: 0 < x <= 1000,
+                                     expected="a cutoff frequency in Hz, > 0 (at most 1000)"),
     )
     est.finish()
 
@@ -337,6 +386,9 @@ def parse_profile(data: dict, source: str) -> Profile:
         max_hdop=saf.number("max_hdop", 5.0, check=lambda x: x > 0, expected="the largest HDOP accepted, > 0"),
         overrun_streak=saf.integer("overrun_streak", 5, check=lambda x: x >= 1,
                                    expected="overrun cycles in a row that make a fault, >= 1"),
+        max_frozen_heading_s=saf.number("max_frozen_heading_s", 5.0, check=lambda x: x > 0,
+                                        expected="how long the compass may repeat one reading exactly, in s, "
+                                                 "> 0 (inf: never a fault)"),
     )
     saf.finish()
     devices = _read_devices(top, thrusters)
@@ -351,18 +403,32 @@ def parse_profile(data: dict, source: str) -> Profile:
                           f"the {len(thrusters)} thrusters do not positively span R³ (Assumption 4): some net "
                           f"force or moment cannot be produced (τ̄_net = {tau_bar_net(B, tau_max):.3g} N); "
                           "expected at least four thrusters whose forces surround the origin")
+    capability = tau_bar_net(B, tau_max)
+    if not capability >= _MIN_TAU_BAR_NET_N:
+        raise ConfigError(source, "thrusters",
+                          f"the thrusters span R³ but their isotropic capability τ̄_net = {capability:.3g} N is too "
+                          f"small to plan with; expected τ̄_net >= {_MIN_TAU_BAR_NET_N:g} N (check tau_max_N)")
     return Profile(name=name, description=description, source=source, body=body, drag=drag,
                    drag_bound=drag_bound, thrusters=thrusters, gains=gains, safety_factor=safety,
                    rate_hz=rate, estimation=estimation, safety=limits, devices=devices, B=B)
 
 
+def _exists(p: Path) -> bool:
+    """``p.exists()``, False for a path the OS cannot even look up (a NUL in it, a name too long, a loop):
+    :func:`~asvops._toml_schema.load_toml` then says which."""
+    try:
+        return p.exists()
+    except (OSError, ValueError):
+        return False
+
+
 def _shipped_or_path(path_or_name: str | Path, folder: Path) -> Path:
     """A path as given, or the name of a shipped file in ``folder`` (``usna-sim`` → ``folder/usna-sim.toml``)."""
     p = Path(path_or_name)
-    if p.exists() or p.suffix or "/" in str(path_or_name):
+    if _exists(p) or p.suffix or "/" in str(path_or_name):
         return p
     shipped = folder / f"{path_or_name}.toml"
-    return shipped if shipped.exists() else p
+    return shipped if _exists(shipped) else p
 
 
 def load_profile(path_or_name: str | Path) -> Profile:
@@ -439,6 +505,36 @@ class Mission:
             raise InputError("the mission's origin is the first fix: give the fix's lat/lon")
         return LocalFrame(lat, lon, self.north, self.declination_deg)
 
+    def check_geofence(self, lat0: float | None = None, lon0: float | None = None) -> np.ndarray:
+        """The waypoints as :meth:`waypoints_ned` gives them, in the frame at the origin (for a first-fix origin,
+        at the fix ``lat0``, ``lon0``), once every one is found inside the geofence.
+
+        A geographic waypoint is measured twice: by its geodesic distance from the origin on the WGS84 ellipsoid,
+        and by its distance in the tangent plane. The first is needed because the plane's horizontal distance
+        collapses for points far round the globe (the origin's antipode lies a few tens of km from the plane's
+        foot), so a waypoint on the other side of the planet would otherwise pass. Raises ConfigError naming the
+        mission file and the waypoint.
+        """
+        frame = self.frame(lat0, lon0)
+        fence = self.geofence_radius_m
+        distances = {i: _geodesic_m(frame.lat0, frame.lon0, w.lat, w.lon)
+                     for i, w in enumerate(self.waypoints) if w.geographic}
+        for i, d in distances.items():
+            if d > fence:
+                w = self.waypoints[i]
+                origin_ok = any(dj <= fence for dj in distances.values())  # then the origin is not the one swapped
+                hint = _swap_hint(frame.lat0, frame.lon0, w, fence, d, origin_ok)
+                raise ConfigError(self.source, f"waypoints[{i}]",
+                                  f"waypoint {i + 1} ({w.lat}, {w.lon}) lies {_distance_text(d)} from the origin "
+                                  f"({frame.lat0}, {frame.lon0}), outside the geofence of {fence:g} m "
+                                  f"([limits] geofence_radius_m){hint}")
+        ned = self.waypoints_ned(frame)
+        for i, row in enumerate(ned):
+            distance = float(np.hypot(row[0], row[1]))
+            if distance > fence:
+                raise ConfigError(self.source, f"waypoints[{i}]", _outside(i, row, distance, fence))
+        return ned
+
     def waypoints_ned(self, frame=None) -> np.ndarray:
         """The waypoints as an (n, 3) array of (north m, east m, heading rad) in the mission frame."""
         rows = []
@@ -451,6 +547,36 @@ class Mission:
             else:
                 rows.append((w.north_m, w.east_m, np.radians(w.heading_deg)))
         return np.array(rows)
+
+
+_geodesic_m = geodesic_distance_m
+
+
+def _distance_text(metres: float) -> str:
+    return f"{metres / 1000.0:.1f} km" if metres >= 10_000.0 else f"{metres:.1f} m"
+
+
+def _swap_hint(lat0: float, lon0: float, w: Waypoint, limit: float, distance: float, origin_ok: bool = False) -> str:
+    """Why a geographic waypoint may be so far off: lat and lon swapped (in the waypoint or the origin; not the
+    origin when ``origin_ok``, i.e. other waypoints lie near it)."""
+    waypoint = -90.0 <= w.lon <= 90.0 and _geodesic_m(lat0, lon0, w.lon, w.lat) <= limit
+    origin = not origin_ok and -90.0 <= lon0 <= 90.0 and _geodesic_m(lon0, lat0, w.lat, w.lon) <= limit
+    if waypoint and origin:
+        return "; lat and lon look swapped, in the waypoint or in the origin (either swapped back, it lies inside)"
+    if waypoint:
+        return "; the waypoint's lat and lon look swapped (swapped back, it lies inside)"
+    if origin:
+        return "; the origin's lat and lon look swapped (swapped back, the waypoint lies inside)"
+    if distance > _MAX_ORIGIN_DISTANCE_M:
+        return ("; a local frame is meaningless that far: check the coordinates (lat and lon swapped, a sign "
+                "dropped, the other side of the planet?)")
+    return ""
+
+
+def _outside(i: int, row: np.ndarray, distance: float, fence: float) -> str:
+    where = f"({row[0]:.1f} m north, {row[1]:.1f} m east)"
+    return (f"waypoint {i + 1} lies {distance:.1f} m from the origin {where}, outside the geofence of {fence:g} m "
+            "([limits] geofence_radius_m)")
 
 
 def _read_waypoint(t: Table) -> Waypoint:
@@ -479,12 +605,22 @@ def _resolve_profile_ref(ref: str, mission_file: Path, table: Table) -> Path:
     """A mission's ``profile``: a shipped profile name, or a path relative to the mission file."""
     if "/" not in ref and "\\" not in ref and not ref.endswith(".toml"):
         shipped = PROFILES_DIR / f"{ref}.toml"
-        if shipped.exists():
+        if _exists(shipped):
             return shipped
-    path = (mission_file.parent / ref).resolve()
-    if not path.is_file():
-        raise table.error("profile", f"got {ref!r}; expected a shipped profile name or a profile file relative to "
-                          f"the mission file (no file at {path})")
+    expected = "expected a shipped profile name or a profile file relative to the mission file"
+    try:
+        path = (mission_file.parent / ref).resolve()
+        is_file = path.is_file()
+    except (OSError, ValueError) as exc:  # a NUL in the name, a name too long, a symlink loop
+        raise table.error("profile", f"got {ref!r}, which is not a usable path ({exc}); {expected}") from None
+    if not is_file:
+        raise table.error("profile", f"got {ref!r}; {expected} (no file at {path})")
+    try:
+        itself = path == mission_file.resolve()
+    except (OSError, ValueError):
+        itself = False
+    if itself:
+        raise table.error("profile", f"got {ref!r}, which is this mission file itself; {expected}")
     return path
 
 
@@ -492,7 +628,7 @@ def parse_mission(data: dict, source: str) -> Mission:
     """Validate an already-parsed TOML document as a mission (``source`` is its file path)."""
     top = Table(data, "", source)
     name = top.string("name", Path(source).stem)
-    description = top.string("description", "")
+    description = top.string("description", "", text=True)
     profile_path = _resolve_profile_ref(top.string("profile", expected="a profile name or path"), Path(source), top)
 
     frame = top.table("frame", {})
@@ -527,6 +663,10 @@ def parse_mission(data: dict, source: str) -> Mission:
              start_t.number("east_m", 0.0, check=lambda x: abs(x) <= fence, expected="metres, inside the geofence"),
              start_t.number("heading_deg", 0.0, check=lambda x: -360 <= x <= 360, expected="degrees, in [-360, 360]"))
     start_t.finish()
+    start_distance = float(np.hypot(start[0], start[1]))
+    if start_distance > fence:
+        raise start_t.error(None, f"the start ({start[0]:g} m north, {start[1]:g} m east) lies {start_distance:.1f} m "
+                            f"from the origin, outside the geofence of {fence:g} m ([limits] geofence_radius_m)")
 
     tables = top.tables("waypoints", min_count=1)
     waypoints = tuple(_read_waypoint(t) for t in tables)
@@ -536,21 +676,36 @@ def parse_mission(data: dict, source: str) -> Mission:
                       origin=origin, north=north, declination_deg=declination, waypoints=waypoints, start=start,
                       time_limit_s=time_limit, geofence_radius_m=fence, tolerance_m=tol_m, tolerance_deg=tol_deg)
 
-    if any(w.geographic for w in waypoints) and origin.first_fix:
-        # the frame is not known until the first fix, so place the frame at the first geographic waypoint to
-        # check the waypoints against each other; the geofence is checked again when the origin is known
-        first = next(w for w in waypoints if w.geographic)
-        check_frame = mission.frame(first.lat, first.lon)
+    if origin.first_fix:
+        # the frame is not known until the first fix. Local waypoints are relative to it and are checked as they
+        # are; geographic ones are checked against each other: two points farther apart than the fence's diameter
+        # cannot both lie inside it, wherever the first fix falls. The run checks them again against the origin it
+        # measures (Mission.check_geofence).
+        geo = [i for i, w in enumerate(waypoints) if w.geographic]
+        first = waypoints[geo[0]] if geo else None
+        for i in geo:
+            w = waypoints[i]
+            apart = _geodesic_m(first.lat, first.lon, w.lat, w.lon)
+            if apart > 2 * fence:
+                raise tables[i].error(None, f"waypoint {i + 1} ({w.lat}, {w.lon}) lies {_distance_text(apart)} "
+                                      f"from waypoint {geo[0] + 1} ({first.lat}, {first.lon}): no origin puts both "
+                                      f"inside the geofence of {fence:g} m ([limits] geofence_radius_m)"
+                                      f"{_swap_hint(first.lat, first.lon, w, 2 * fence, apart, origin_ok=True)}")
+        # the geographic ones in a frame at the first of them: good enough to compare neighbours below
+        ned = mission.waypoints_ned(mission.frame(first.lat, first.lon) if first else None)
+        for i, w in enumerate(waypoints):
+            distance = float(np.hypot(ned[i, 0], ned[i, 1]))
+            if not w.geographic and distance > fence:
+                raise tables[i].error(None, _outside(i, ned[i], distance, fence))
     else:
-        check_frame = mission.frame() if not origin.first_fix else None
+        ned = mission.check_geofence()
     previous = np.array([start[0], start[1], np.radians(start[2])])
-    for i, (t, row) in enumerate(zip(tables, mission.waypoints_ned(check_frame))):
-        distance = float(np.hypot(row[0], row[1]))
-        if distance > fence:
-            where = f"({row[0]:.1f} m north, {row[1]:.1f} m east)"
-            raise t.error(None, f"waypoint {i + 1} lies {distance:.1f} m from the origin {where}, outside the "
-                          f"geofence of {fence:g} m ([limits] geofence_radius_m)")
+    for i, (t, row) in enumerate(zip(tables, ned)):
         turn = abs((row[2] - previous[2] + np.pi) % (2 * np.pi) - np.pi)
+        # A waypoint that repeats the one before (same position, same heading) is refused rather than run as a
+        # zero-length leg: the planner would simply hold there for both hold times, which one waypoint with a longer
+        # hold_s says plainly, so a repeat is almost always a copied block whose coordinates were never edited, and
+        # running it would silently skip the leg that was meant. A repeat with a new heading is a turn on the spot.
         if i > 0 and np.hypot(*(row[:2] - previous[:2])) < 1e-6 and turn < 1e-9:
             raise t.error(None, f"waypoint {i + 1} repeats waypoint {i} (same position and heading); "
                           "expected a move, or a longer hold_s on the previous one")

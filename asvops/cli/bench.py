@@ -422,7 +422,7 @@ def _fmt(value: object) -> str:
 def bench(
     samples: int = typer.Option(500, "--samples", min=1, help="Demands per sequence."),
     repeats: int = typer.Option(2, "--repeats", min=1, help="Passes over each sequence (warm starts reset)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the random configurations and demands."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the random configurations and demands."),
     section: list[str] = typer.Option(None, "--section", help="Run only these sections (repeatable)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
 ) -> None:

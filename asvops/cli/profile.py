@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from asvops import plots
@@ -58,15 +59,15 @@ def check(
         print_json(report)
         return
 
-    out.print(f"[bold]{prof.name}[/]  ({prof.source})")
+    out.print(f"[bold]{escape(prof.name)}[/]  ({escape(str(prof.source))})")
     if prof.description:
-        out.print(prof.description)
+        out.print(prof.description, markup=False)
     table = Table(title="Thrusters and B (columns B_i = force x, force y, moment)")
     for col in ("thruster", "α (°)", "r (m)", "θ (°)", "τ_max (N)", "B x", "B y", "B n (m)"):
         table.add_column(col, justify="right")
     for i, t in enumerate(prof.thrusters):
         bx, by, bn = prof.B[:, i]
-        table.add_row(t.name, f"{t.alpha_deg:g}", f"{t.r_m:g}", f"{t.theta_deg:g}", f"{t.tau_max_n:g}",
+        table.add_row(escape(t.name), f"{t.alpha_deg:g}", f"{t.r_m:g}", f"{t.theta_deg:g}", f"{t.tau_max_n:g}",
                       f"{bx:+.4f}", f"{by:+.4f}", f"{bn:+.4f}")
     out.print(table)
     verdict = "[green]yes[/]" if report["positive_span"] else "[red]NO[/]"

@@ -137,8 +137,6 @@ def mission(
         raise typer.BadParameter(f"expected feasible or paper, got {method!r}", param_hint="--method")
     from asvops.recording.writer import open_in_log_dir, run_file_name
 
-    log_file = open_in_log_dir(log_dir, run_file_name(datetime.now(timezone.utc), m.name))
-    log_path = Path(log_file.name)
     vessel = None
     try:
         if mock:
@@ -146,6 +144,9 @@ def mission(
             ports = Ports.from_mock(vessel.ports())
         else:
             ports = Ports.from_profile(prof, wiring)
+        # the recording is opened once the ports are known: a run refused before that leaves no file behind
+        log_file = open_in_log_dir(log_dir, run_file_name(datetime.now(timezone.utc), m.name))
+        log_path = Path(log_file.name)
         live = None
         tty = sys.stdout.isatty() and not no_dashboard and not as_json
         last_plain = [0.0]

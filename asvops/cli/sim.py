@@ -68,7 +68,7 @@ def sim(
     lag: float = typer.Option(0.0, "--lag", help="Thruster time constant in seconds (first-order lag)."),
     d_hat0: str = typer.Option("profile", "--d-hat0", help="Initial drag estimate: profile, zero, or ten comma-separated numbers."),
     extra: float = typer.Option(0.0, "--extra-time", help="Run on this many seconds after the mission's last hold."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the noise."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the noise."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the paper's simulation figures to this PNG."),
     csv_path: Path | None = typer.Option(None, "--csv", help="Write one row per control cycle to this CSV."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),

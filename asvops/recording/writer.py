@@ -121,7 +121,7 @@ def open_in_log_dir(log_dir: str | os.PathLike, name: str) -> IO[bytes]:
     if not root.is_dir():
         raise RecordingError(f"log folder {root}: exists but is not a folder")
     p = Path(name)
-    if not name or ".." in p.parts:
+    if not name or ".." in p.parts or "\0" in name:
         raise RecordingError(f"recording name {name!r}: expected a plain file name inside {root}")
     if p.is_absolute():
         try:

@@ -80,6 +80,7 @@ def step_params(profile: Profile, mission: Mission, reference: Reference, t_star
         requirements=FixRequirements(s.min_fix_quality, s.min_satellites, s.max_hdop),
         max_position_age_s=s.max_position_age_s,
         max_heading_age_s=s.max_heading_age_s,
+        max_frozen_heading_s=s.max_frozen_heading_s,
         geofence_radius_m=mission.geofence_radius_m,
         time_limit_s=mission.time_limit_s,
     )

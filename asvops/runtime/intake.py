@@ -37,3 +37,48 @@ def position_fix(frame: LocalFrame, fix: NmeaFix, t: float, psi: float | None,
 def heading_fix(frame: LocalFrame, heading: NmeaHeading, t: float) -> HeadingFix:
     """A compass heading as the step's :class:`HeadingFix` in the mission frame (declination applied)."""
     return HeadingFix(t, frame.heading(float(heading.degrees), heading.reference))
+
+
+REJECT_KEYS = ("checksum", "truncated", "too_long", "garbage", "malformed")
+
+
+class LineWatch:
+    """Says when a serial line starts and stops delivering damage (the reader's reject counts rising).
+
+    ``update(t, counts)`` with the reader's cumulative counts returns an event (level, text) when the line turns
+    bad (any reject since the last call) or clean again (no reject for ``quiet_s``), else None. The loop keeps
+    running either way: rejected sentences never reach the step, the ages of what does decide the safety.
+    """
+
+    def __init__(self, device: str, quiet_s: float = 2.0) -> None:
+        self.device = device
+        self.quiet_s = float(quiet_s)
+        self._last: dict[str, int] | None = None
+        self._bad_since: float | None = None
+        self._last_bad = 0.0
+        self._during: dict[str, int] = {}
+
+    def update(self, t: float, counts: dict) -> tuple[str, str] | None:
+        now = {k: int(counts.get(k, 0)) for k in REJECT_KEYS}
+        last, self._last = self._last, now
+        if last is None:
+            return None
+        new = {k: now[k] - last[k] for k in REJECT_KEYS if now[k] > last[k]}
+        if new:
+            self._last_bad = t
+            for k, n in new.items():
+                self._during[k] = self._during.get(k, 0) + n
+            if self._bad_since is None:
+                self._bad_since = t
+                return "warning", f"{self.device} input damaged: sentences rejected ({_counts(new)})"
+            return None
+        if self._bad_since is not None and t - self._last_bad >= self.quiet_s:
+            text = (f"{self.device} input clean again after {t - self._bad_since:.1f} s "
+                    f"({_counts(self._during)} rejected)")
+            self._bad_since, self._during = None, {}
+            return "info", text
+        return None
+
+
+def _counts(c: dict[str, int]) -> str:
+    return ", ".join(f"{k} {n}" for k, n in sorted(c.items()))

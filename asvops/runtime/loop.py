@@ -41,12 +41,12 @@ from asvops.devices.nmea import Fix as NmeaFix
 from asvops.devices.nmea import Heading as NmeaHeading
 from asvops.devices.port import Received
 from asvops.errors import AsvopsError, DeviceError
-from asvops.geo import LocalFrame
+from asvops.geo import LocalFrame, geodesic_distance_m
 from asvops.profiles import Mission, Profile
 from asvops.runtime import records
 from asvops.runtime.clock import LoopClock, PhaseAligner
 from asvops.runtime.config import make_allocator, plan_mission, reduced_tau_max, remaining_mission, step_params
-from asvops.runtime.intake import heading_fix, position_fix
+from asvops.runtime.intake import LineWatch, heading_fix, position_fix
 from asvops.runtime.step import Inputs, StepOutput, initial_step_state, step
 
 log = logging.getLogger(__name__)
@@ -58,6 +58,9 @@ EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
 MOTOR_FAULT_GRACE_S = 0.5  # a motor fault that lasts this long (clock s) aborts the run
 MOTOR_FAULT_GRACE_WALL_S = 0.25  # and at least this long in wall time, for a mock run K× faster on a busy host
+# the motor drivers' events that are also run events (the rest, per attempt, stay on /motors/ack)
+MOTOR_EVENT_LEVELS = {"not_responding": "warning", "responding": "info", "watchdog": "warning", "reset": "warning",
+                      "failed": "warning", "wdt": "warning", "err": "warning", "faults": "warning"}
 FINAL_WINDOW_S = 5.0  # the summary's final error is the mean error over the run's last 5 s
 SWITCH_INTERVAL_S = 2e-4  # see MissionRun.execute
 
@@ -331,9 +334,15 @@ class MissionRun:
         # the origin and the frame, then the plan from the measured pose (Remark 4.9)
         m = cfg.mission
         if m.origin.first_fix:
+            m.check_geofence(last.lat, last.lon)  # the waypoints, now that the origin is known
             self.frame = m.frame(last.lat, last.lon)
         else:
             self.frame = m.frame()
+            far = geodesic_distance_m(self.frame.lat0, self.frame.lon0, last.lat, last.lon)
+            if far > m.geofence_radius_m:  # the tangent plane alone would put the far side of the planet near
+                raise DeviceError(f"the GPS puts the vessel at ({last.lat:.6f}, {last.lon:.6f}), {far:,.0f} m from "
+                                  f"the mission's origin ({self.frame.lat0}, {self.frame.lon0}): outside its "
+                                  f"geofence of {m.geofence_radius_m:g} m")
         # the start of the plan: the mean of the pre-flight's recent fixes (a single 1 Hz fix with 1 m noise
         # would start the reference up to metres away from where the estimate settles)
         psi = self.frame.heading(float(sample.value.degrees), sample.value.reference)
@@ -387,6 +396,7 @@ class MissionRun:
         fault_since: float | None = None
         lost: set[int] = set()  # thrusters dropped from the allocation for the rest of the run
         last_out: StepOutput | None = None
+        gps_watch, compass_watch = LineWatch("GPS"), LineWatch("compass")
         k = 0
         exit_code, reason = EXIT_COMPLETED, "mission complete"
         zero = np.zeros(prof.B.shape[1])
@@ -424,6 +434,12 @@ class MissionRun:
                     headings.append(h)
                     last_psi = h.psi
                     self._write(records.HEADING, item.time, records.heading(item.time, msg.degrees, msg.reference, h.psi))
+            for watch, device in ((gps_watch, self.gps), (compass_watch, self.compass)):
+                change = watch.update(tick, device.counts)
+                if change is not None:
+                    self._event(*change, tick)
+                    if change[0] == "warning" and f"{watch.device} input damaged" not in faults:
+                        faults.append(f"{watch.device} input damaged")
             hold = None
             motor_faults = self.motors.faults()
             failing = [i for i, f in enumerate(motor_faults) if f and i not in lost]
@@ -468,6 +484,9 @@ class MissionRun:
                     faults.append(text)
             for ev in self.motors.events():
                 self._write(records.MOTOR_ACK, tick, records.motor_ack(tick, ev.device, ev.kind, ev.detail))
+                level = MOTOR_EVENT_LEVELS.get(ev.kind)
+                if level is not None:  # a controller going away, coming back, or stopping its motors itself
+                    self._event(level, f"{ev.device}: {ev.kind.replace('_', ' ')}: {ev.detail}", tick)
             cycles += 1
             held += out.hold is not None
             if out.allocation is not None and np.any(out.allocation.saturated):

@@ -169,6 +169,8 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
             rejected += 1
             if problem != fix_problem:
                 events.append(("warning", f"GPS fix rejected: {problem}"))
+        elif fix_problem is not None:
+            events.append(("info", f"GPS fixes accepted again (were rejected: {fix_problem})"))
         fix_problem = problem
     run = state.heading_run
     for h in inputs.headings:

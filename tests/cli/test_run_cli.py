@@ -165,3 +165,12 @@ def test_sigkill_leaves_a_recording_salvageable_to_about_a_second_before(tmp_pat
     last_tick = max(m["t_tick"] for _, _, m in rec.messages([T.LOOP_TIMING]))
     # killed about t_line + 3 s (clock = wall at speed 1): all but the last ~second must be there
     assert last_tick >= t_line + 3.0 - 1.6, (t_line, last_tick, rec.salvage_note)
+
+
+def test_a_vessel_far_from_the_missions_origin_fails_preflight(tmp_path):
+    # the mock vessel on the far side of the planet from tank-setpoint's origin (38.98 N, 76.48 W)
+    proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed",
+                           "5", "--no-dashboard", "--log-dir", str(tmp_path), "--mock-arg=--origin=-38.98,103.5"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 3, proc.stderr
+    assert "outside its geofence" in proc.stderr and "Traceback" not in proc.stderr + proc.stdout

@@ -18,6 +18,8 @@ def setup():
     start = np.zeros(3)
     ref = plan_mission(profile, mission.waypoints_ned(), [w.hold_s for w in mission.waypoints], start)
     params = step_params(profile, mission, ref, t_start=100.0)
+    # these tests feed one heading value over and over, which a real compass never does: no frozen check here
+    params = dataclasses.replace(params, max_frozen_heading_s=math.inf)
     return profile, mission, params
 
 
@@ -172,7 +174,11 @@ def test_a_frozen_compass_zeroes_thrust_after_its_limit_and_resumes_when_it_move
     assert all(np.all(o.tau == 0) for o, f in zip(outs, frozen) if f)
 
 
-def test_repeated_headings_do_not_hold_without_a_limit(setup):
-    profile, _, params = setup  # the default: no limit (a profile sets one)
+def test_repeated_headings_hold_only_with_a_finite_limit(setup):
+    profile, mission, params = setup
+    assert profile.safety.max_frozen_heading_s == 5.0  # the profile's default
     _, outs = run_ticks(params, profile, still, 100.0 + np.arange(0, 80) * 0.1)
     assert all(o.hold is None for o in outs[1:])
+    limited = dataclasses.replace(params, max_frozen_heading_s=5.0)
+    _, outs = run_ticks(limited, profile, still, 100.0 + np.arange(0, 80) * 0.1)
+    assert outs[-1].hold is not None and "compass frozen" in outs[-1].hold

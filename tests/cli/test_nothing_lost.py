@@ -1,0 +1,136 @@
+"""Nothing lost: signals zero every thruster at the mock within a cycle, a SIGKILL anywhere leaves a recording
+salvageable to about a second before it, and a recording that cannot be written stops the vessel."""
+
+from __future__ import annotations
+
+import json
+import random
+import resource
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from asvops.recording import topics as T
+from asvops.recording.reader import open_recording
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def command(tmp: Path, speed: float, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed", repr(speed),
+            "--no-dashboard", "--log-dir", str(tmp / "logs"), *extra]
+
+
+def wait_for_loop(proc: subprocess.Popen, timeout: float = 120.0) -> None:
+    """Until the run prints its first status line (the loop is running)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if line.startswith("t="):
+            return
+        if not line and proc.poll() is not None:
+            raise AssertionError(f"the run ended before its loop started: {proc.stderr.read()[-2000:]}")
+    raise AssertionError("the loop did not start")
+
+
+def io_log(path: Path) -> list[tuple[int, str, str, bytes]]:
+    rows = []
+    for line in path.read_text().splitlines():
+        ns, device, direction, data = line.split()
+        rows.append((int(ns), device, direction, bytes.fromhex(data)))
+    return rows
+
+
+def last_commands(rows, after_ns: int | None = None) -> dict[tuple[str, str], tuple[int, int]]:
+    """Per (AX3500, channel letter A/B) the last command value the controller received and when (ns)."""
+    out: dict[tuple[str, str], tuple[int, int]] = {}
+    buf: dict[str, bytes] = {}
+    for ns, device, direction, data in rows:
+        if not device.startswith("roboteq") or direction != "rx":
+            continue
+        buf[device] = buf.get(device, b"") + data
+        *lines, buf[device] = buf[device].split(b"\r")
+        for line in lines:
+            if len(line) == 4 and line[:1] == b"!" and line[1:2] in b"AaBb":
+                out[(device, line[1:2].decode().upper())] = (int(line[2:], 16), ns)
+    return out
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_zeroes_every_thruster_at_the_mock_within_a_cycle(tmp_path, sig, code):
+    io = tmp_path / "io.log"
+    proc = subprocess.Popen(command(tmp_path, 1.0, f"--mock-arg=--io-log={io}"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    wait_for_loop(proc)
+    time.sleep(2.0)  # on the way to the waypoint: thrusters on
+    sent_ns = time.monotonic_ns()
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == code and "Traceback" not in stderr, stderr
+    rows = io_log(io)
+    before = last_commands([r for r in rows if r[0] < sent_ns])
+    assert any(v > 0 for v, _ in before.values()), "no thruster was on: the test proves nothing"
+    after = last_commands(rows)
+    assert set(after) == {(f"roboteq{i}", ch) for i in range(3) for ch in "AB"}
+    for key, (value, ns) in after.items():
+        assert value == 0, (key, value)
+        if before.get(key, (0, 0))[0] > 0:  # it had to change: within one cycle (0.1 s) of the signal
+            assert ns - sent_ns < 100e6, (key, (ns - sent_ns) / 1e6)
+    (path,) = (tmp_path / "logs").glob("*.mcap")
+    rec = open_recording(path)
+    assert rec.complete and rec.summary_message["exit_code"] == code
+
+
+def killed_run(tmp: Path, seed: int) -> tuple[float, float, str]:
+    """One run killed at a random moment of its loop; returns (seconds between the last recorded tick and the
+    kill, in wall time; how long after the loop's start the kill came; the salvage note)."""
+    speed = 5.0
+    proc = subprocess.Popen(command(tmp, speed), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for_loop(proc)
+    delay = random.Random(seed).uniform(0.0, 4.0)
+    time.sleep(delay)
+    killed_at = time.time()
+    proc.kill()
+    proc.communicate(timeout=30)
+    (path,) = (tmp / "logs").glob("*.mcap")
+    rec = open_recording(path)
+    # log time = the run's epoch + the loop clock (K× wall time since the start): a raw-bytes message carries
+    # its clock time too, which gives the epoch; the last message salvaged then happened at epoch + t / K
+    log_ns, first = next((log_ns, m) for _, log_ns, m in rec.messages(["/raw/gps/rx"]))
+    epoch = log_ns / 1e9 - first["t_arrival"]
+    t_last = rec.end_ns / 1e9 - epoch
+    return killed_at - (epoch + t_last / speed), delay, rec.salvage_note
+
+
+def test_sigkill_at_random_moments_loses_at_most_about_a_second(tmp_path):
+    with ThreadPoolExecutor(max_workers=2) as pool:  # two at a time: the machine may have two cores
+        results = list(pool.map(lambda i: killed_run(tmp_path / f"run{i}", i), range(20)))
+    lost = [r[0] for r in results]
+    assert max(lost) <= 1.5, [(round(a, 2), round(b, 2), note) for a, b, note in results]
+
+
+def test_a_recording_that_cannot_be_written_stops_the_vessel_and_says_why(tmp_path):
+    """A full disk, simulated by a file-size limit on the run (writes past 600 kB fail with EFBIG)."""
+    io = tmp_path / "io.log"
+
+    def limit() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # fail the write instead of killing the process
+        resource.setrlimit(resource.RLIMIT_FSIZE, (600_000, 600_000))
+
+    proc = subprocess.run(command(tmp_path, 5.0, "--json", f"--mock-arg=--io-log={io}"), capture_output=True,
+                          text=True, timeout=240, preexec_fn=limit)
+    assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
+    assert "Traceback" not in proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["reason"].startswith("recording failed") and "File too large" in summary["reason"], summary
+    after = last_commands(io_log(io))
+    assert after and all(v == 0 for v, _ in after.values()), after
+    (path,) = (tmp_path / "logs").glob("*.mcap")
+    rec = open_recording(path)  # what was written before the disk filled is still there
+    assert rec.topics().get(T.LOOP_TIMING, ("", 0))[1] > 0
