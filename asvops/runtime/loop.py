@@ -397,6 +397,7 @@ class MissionRun:
         lost: set[int] = set()  # thrusters dropped from the allocation for the rest of the run
         last_out: StepOutput | None = None
         gps_watch, compass_watch = LineWatch("GPS"), LineWatch("compass")
+        stalled_until, stall_text = -math.inf, ""
         k = 0
         exit_code, reason = EXIT_COMPLETED, "mission complete"
         zero = np.zeros(prof.B.shape[1])
@@ -465,6 +466,13 @@ class MissionRun:
                 fault_since = None
             if overrun_streak >= prof.safety.overrun_streak:
                 hold = f"{overrun_streak} loop overruns in a row"
+            if jitter > prof.safety.max_position_age_s:
+                # the whole process was away (stopped, swapped out): what the readers hand over now was
+                # buffered meanwhile and carries the time it was read, not the time it was measured
+                stalled_until = tick + prof.safety.max_position_age_s
+                stall_text = f"the loop stalled for {jitter:.1f} s"
+            if tick < stalled_until:
+                hold = f"{stall_text}: inputs not trusted for {prof.safety.max_position_age_s:g} s"
             if self.recorder is not None and getattr(self.recorder, "failed", False):
                 exit_code, reason = EXIT_ABORTED, f"recording failed: {self.recorder.error}"
                 self.motors.stop_all(wait=0.0)

@@ -249,3 +249,36 @@ def test_overruns_from_a_starved_loop_zero_thrust_and_it_recovers(tmp_path):
     held = [t for t in ticks.t if ticks.hold.get(t) and "overruns" in ticks.hold[t]]
     assert held and all(ticks.held(t) for t in held)
     assert ticks.hold.get(ticks.t[-1]) is None  # recovered
+
+
+def test_the_hub_watchdog_tripping_during_a_stall_is_recorded_and_survived(tmp_path):
+    """The loop's process stopped for 0.6 s (3 s of vessel time at K = 5): the hub hears no frame for longer
+    than its 1 s watchdog, stops the motors and says so; the loop holds on its stale inputs and carries on."""
+    mission = hold_mission(tmp_path, ROOT / "profiles" / "usna-tank.toml", 30.0)
+
+    def stall(proc):
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if line.startswith("t=") or not line:
+                break
+        time.sleep(1.0)
+        os.kill(proc.pid, signal.SIGSTOP)
+        time.sleep(0.6)
+        os.kill(proc.pid, signal.SIGCONT)
+
+    logs = tmp_path / "logs"
+    cmd = [sys.executable, "-m", "asvops", "run", "mission", str(mission), "--mock", "--speed", repr(SPEED),
+           "--wiring", "rabbit", "--no-dashboard", "--log-dir", str(logs)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stall(proc)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0 and "Traceback" not in stderr, stderr[-2000:]
+    (path,) = logs.glob("*.mcap")
+    ticks = Ticks(open_recording(path))
+    wdt = ticks.event("hub watchdog")
+    assert wdt, [e for e, _ in ticks.events]
+    t_wdt = min(t for e, t in ticks.events if "hub watchdog" in e)
+    # after the stall the inputs were stale: held, then resumed
+    assert ticks.event("thrust zeroed:") and ticks.event("inputs good again")
+    assert any(e for e, t in ticks.events if "inputs good again" in e and t > t_wdt)
