@@ -14,6 +14,8 @@ import typer
 from asvops.cli import plan, profile, run, sim
 from asvops.cli import bench
 from asvops.cli import devices
+from asvops.cli import calibrate
+from asvops.cli import replay
 from asvops.cli._console import fail
 from asvops.errors import AsvopsError
 
@@ -29,7 +31,9 @@ app.add_typer(devices.app, name="devices")
 app.command("sim")(sim.sim)
 app.command("plan")(plan.plan)
 app.add_typer(run.app, name="run")
+app.add_typer(replay.app, name="replay")
 app.command("bench")(bench.bench)
+app.add_typer(calibrate.app, name="calibrate")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -52,6 +52,7 @@ class Section:
     name: str
     title: str
     run: Callable[[BenchOptions], SectionResult]
+    default: bool = True  # run without --section (False: minutes long, only when named)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -394,6 +395,104 @@ def latency_section(opts: BenchOptions) -> SectionResult:
     return result
 
 
+# --------------------------------------------------------------------------------------------------------
+# load: long runs of the real loop on the mock (opt-in: minutes of wall time)
+
+def _rss_kb(pid: int) -> int | None:
+    try:
+        for line in open(f"/proc/{pid}/status"):
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def load_run(profile_text: str, mission_text: str, speed: float, label: str) -> dict:
+    """``asvops run mission`` as a child process on the mock, its memory sampled every second; the figures come
+    from its summary and its recording."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from asvops.recording import topics as T
+    from asvops.recording.reader import open_recording
+
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "profile.toml").write_text(profile_text)
+        (Path(tmp) / "mission.toml").write_text(mission_text.replace("@PROFILE@", str(Path(tmp) / "profile.toml")))
+        cmd = [sys.executable, "-m", "asvops", "run", "mission", str(Path(tmp) / "mission.toml"), "--mock",
+               "--speed", repr(speed), "--no-dashboard", "--json", "--log-dir", str(Path(tmp) / "logs")]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        rss: list[tuple[float, int]] = []
+        t0 = time.monotonic()
+        while proc.poll() is None:
+            kb = _rss_kb(proc.pid)
+            if kb is not None:
+                rss.append((time.monotonic() - t0, kb))
+            time.sleep(1.0)
+        summary = json.loads(proc.stdout.read())
+        (path,) = (Path(tmp) / "logs").glob("*.mcap")
+        size = path.stat().st_size
+        timing = [m for _, _, m in open_recording(path).messages([T.LOOP_TIMING])]
+    step = np.array([m["step_s"] for m in timing]) * 1e6
+    jitter = np.array([m["jitter_s"] for m in timing]) / speed * 1e3  # wall ms
+    after_start = [kb for t, kb in rss if t > 10.0] or [kb for _, kb in rss]  # past pre-flight and imports
+    duration = summary["duration_s"] or math.nan
+    return {"case": label, "duration_s": duration, "cycles": summary["cycles"], "missed": summary["missed_cycles"],
+            "step_p99_us": float(np.percentile(step, 99)), "jitter_p99_ms": float(np.percentile(jitter, 99)),
+            "rss_start_mb": after_start[0] / 1024, "rss_end_mb": after_start[-1] / 1024,
+            "mb_per_hour": size / 1e6 * 3600 / duration, "exit_code": summary["exit_code"]}
+
+
+def _set_key(text: str, table: str, key: str, value: str) -> str:
+    """``key = value`` in ``[table]`` of a TOML text whose tables put one key per line."""
+    lines = text.splitlines(keepends=True)
+    inside = False
+    for i, line in enumerate(lines):
+        stripped = line.strip()
+        if stripped.startswith("["):
+            inside = stripped == f"[{table}]"
+        elif inside and stripped.split("=")[0].strip() == key:
+            lines[i] = f"{key} = {value}\n"
+            return "".join(lines)
+    raise ValueError(f"[{table}] {key} not found")
+
+
+def load_section(opts: BenchOptions) -> SectionResult:
+    """Issue-size load: a 30-minute open-water mission at --speed 20 with the mock's GPS noise, and a 50 Hz
+    loop with 10 Hz GPS and a 20 Hz compass for 10 minutes in real time (about 12 min of wall time in all)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "profiles"
+    ow = (root / "usna-openwater.toml").read_text()
+    mc = (root / "missions" / "mill-creek.toml").read_text().replace('profile = "usna-openwater"',
+                                                                    'profile = "@PROFILE@"')
+    mc = mc.replace("time_limit_s = 900.0", "time_limit_s = 2400.0")
+    head, _, last = mc.rpartition("hold_s = 30.0")
+    mc = head + "hold_s = 1615.0" + last  # 215 s of legs and holds, then hold: 30 minutes in all
+    tank = _set_key((root / "usna-tank.toml").read_text(), "control", "rate_hz", "50.0")
+    tank = _set_key(tank, "devices.compass", "rate_hz", "20.0")
+    ts = (root / "missions" / "tank-setpoint.toml").read_text().replace('profile = "usna-tank"',
+                                                                       'profile = "@PROFILE@"')
+    ts = ts.replace("hold_s = 60.0", "hold_s = 586.0").replace("time_limit_s = 300.0", "time_limit_s = 900.0")
+    result = SectionResult(columns=[("case", "case"), ("duration_s", "mission s"), ("cycles", "cycles"),
+                                    ("missed", "missed"), ("step_p99_us", "step p99 µs"),
+                                    ("jitter_p99_ms", "jitter p99 ms"), ("rss_start_mb", "RSS start MB"),
+                                    ("rss_end_mb", "RSS end MB"), ("mb_per_hour", "MB / hour")])
+    result.rows.append(load_run(ow, mc, 20.0, "open water 30 min, K=20"))
+    result.rows.append(load_run(tank, ts, 1.0, "tank 50 Hz 10 min, real time"))
+    result.checks = [_check("missed cycles, open water at K = 20", result.rows[0]["missed"], 0),
+                     _check("RSS growth, open water, MB", result.rows[0]["rss_end_mb"] - result.rows[0]["rss_start_mb"],
+                            20.0),
+                     _check("missed cycles, 50 Hz", result.rows[1]["missed"], 0)]
+    result.notes.append("jitter in wall-clock ms (the loop's clock runs K× faster); RSS of the asvops process "
+                        "after its first 10 s; MB / hour of mission time. Not in the default set: name it.")
+    return result
+
+
 SECTIONS: list[Section] = [
     Section("allocation", "Thrust allocation: one solve (24)-(25), warm-started where the method can",
             allocation_section),
@@ -402,6 +501,7 @@ SECTIONS: list[Section] = [
     Section("recorder", "Recorder cost: one loop cycle with and without the MCAP recording", recorder_section),
     Section("latency", "Latency: GPS sentence at the mock → motor command at the mock, over ptys",
             latency_section),
+    Section("load", "Load: long missions on the mock, memory and timing", load_section, default=False),
 ]
 
 
@@ -428,7 +528,7 @@ def bench(
 ) -> None:
     """Time the in-loop numerics against reference solvers, side by side in one run."""
     names = [s.name for s in SECTIONS]
-    chosen = section or names
+    chosen = section or [s.name for s in SECTIONS if s.default]
     unknown = [s for s in chosen if s not in names]
     if unknown:
         raise typer.BadParameter(f"unknown section {unknown[0]!r}; expected one of {', '.join(names)}",

@@ -1,0 +1,547 @@
+"""``asvops calibrate drag``: drag coefficients from tow-tank data or from a recorded run.
+
+Tow tank: ``asvops calibrate drag DATA.csv --axis surge`` fits the paper's free quadratic and the model's
+physical drag (linear + quadratic through the origin, both >= 0) to speed/force columns, and can write the
+physical coefficients and their bounds into a profile file, leaving every other byte of it as it was.
+
+Field run: ``asvops calibrate drag --from-log RUN.mcap`` identifies the ten coefficients from the recorded
+pose and thrust commands (:func:`asvops.core.drag.identify_drag`) and sets them beside the profile's values
+and the run's final adaptive estimate d̂.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import re
+import tempfile
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import typer
+from rich.table import Table
+
+from asvops import plots
+from asvops.cli._console import err, out, print_json
+from asvops.core.drag import (
+    AXES,
+    AXIS_COEFFICIENTS,
+    FIXED,
+    IDENTIFIED,
+    TOW_COEFFICIENTS,
+    DragIdentification,
+    TowTankFit,
+    fit_tow_tank,
+    identify_drag,
+)
+from asvops.core.model import DRAG_NAMES
+from asvops.errors import AsvopsError, ConfigError, InputError
+from asvops.profiles import Profile, load_profile, parse_profile
+from asvops.recording import topics as T
+from asvops.recording.reader import open_recording
+
+app = typer.Typer(help="Calibrate the vessel model from measurements.", no_args_is_help=True)
+
+_MAX_CSV_BYTES = 64 * 2**20
+_UNITS = {  # speed, force, linear coefficient (and b), quadratic coefficient (and a)
+    "surge": ("m/s", "N", "N·s/m", "N·s²/m²"),
+    "sway": ("m/s", "N", "N·s/m", "N·s²/m²"),
+    "yaw": ("rad/s", "N·m", "N·m·s/rad", "N·m·s²/rad²"),
+}
+
+
+# ------------------------------------------------------------------------------------------------ CSV
+
+
+def read_tow_csv(path: Path, speed_col: str, force_col: str) -> tuple[np.ndarray, np.ndarray]:
+    """Two numeric columns of a CSV file with a header row; every problem is an AsvopsError naming the file and,
+    where there is one, the data row (and its line in the file) and the column. Blank lines and lines starting
+    with ``#`` are skipped."""
+    name = str(path)
+    if not path.exists():
+        raise AsvopsError(f"{name}: no such file")
+    if path.is_dir():
+        raise AsvopsError(f"{name}: is a folder, not a CSV file")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise AsvopsError(f"{name}: cannot be read: {exc.strerror or exc}") from None
+    if len(raw) > _MAX_CSV_BYTES:
+        raise AsvopsError(f"{name}: {len(raw)} bytes is too large for tow-tank data (at most {_MAX_CSV_BYTES})")
+    if not raw.strip():
+        raise AsvopsError(f"{name}: the file is empty; expected a CSV with a header row ({speed_col},{force_col})")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise AsvopsError(f"{name}: not a CSV text file (not UTF-8)") from None
+    if "\x00" in text:
+        raise AsvopsError(f"{name}: not a CSV text file (it contains NUL bytes)")
+    lines = [(i + 1, line) for i, line in enumerate(text.splitlines())
+             if line.strip() and not line.lstrip().startswith("#")]
+    if not lines:
+        raise AsvopsError(f"{name}: no data, only blank or comment lines")
+    header_line = lines[0][1]
+    # commas, unless the header plainly uses semicolons or tabs instead
+    delimiter = next((d for d in ",;\t" if d in header_line), ",")
+    rows = list(csv.reader(io.StringIO("\n".join(line for _, line in lines)), delimiter=delimiter))
+    header = [h.strip() for h in rows[0]]
+    if all(_is_number(h) for h in header if h):
+        raise AsvopsError(f"{name}: the first line ({header_line.strip()!r}) is numbers, not a header; expected a "
+                          f"header row naming the columns, e.g. {speed_col},{force_col}")
+    columns = []
+    for col, option in ((speed_col, "--speed-col"), (force_col, "--force-col")):
+        if col not in header:
+            have = ", ".join(repr(h) for h in header)
+            raise AsvopsError(f"{name}: no column {col!r}; the columns are {have} (name another with {option})")
+        columns.append(header.index(col))
+    if len(rows) < 2:
+        raise AsvopsError(f"{name}: a header but no data rows")
+    values = np.empty((len(rows) - 1, 2))
+    for k, row in enumerate(rows[1:]):
+        line = lines[k + 1][0]
+        if len(row) != len(header):
+            raise AsvopsError(f"{name}: data row {k + 1} (line {line}) has {len(row)} fields, the header has "
+                              f"{len(header)}")
+        for c, (col, idx) in enumerate(zip((speed_col, force_col), columns)):
+            cell = row[idx].strip()
+            try:
+                x = float(cell)
+            except ValueError:
+                shown = repr(cell) if cell else "an empty cell"
+                raise AsvopsError(f"{name}: data row {k + 1} (line {line}), column {col!r}: {shown} is not a "
+                                  "number") from None
+            if not math.isfinite(x):
+                raise AsvopsError(f"{name}: data row {k + 1} (line {line}), column {col!r}: {cell!r} is not a "
+                                  "finite number")
+            values[k, c] = x
+    return values[:, 0], values[:, 1]
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+# ------------------------------------------------------------------------------------------------ profile edit
+
+_NUMBER = r"[+-]?(?:\d[\d_]*)(?:\.\d[\d_]*)?(?:[eE][+-]?\d+)?|[+-]?(?:inf|nan)"
+_KEY_VALUE = re.compile(r"^(?P<lead>[ \t]*)(?P<key>[A-Za-z0-9_-]+|\"[^\"]*\"|'[^']*')(?P<eq>[ \t]*=[ \t]*)"
+                        r"(?P<value>" + _NUMBER + r")(?P<tail>[ \t]*(?:#.*)?)$")
+_ANY_KEY = re.compile(r"^[ \t]*(?P<key>[A-Za-z0-9_-]+|\"[^\"]*\"|'[^']*')[ \t]*=")
+_TABLE = re.compile(r"^[ \t]*\[(?!\[)[ \t]*(?P<name>[^\]]+?)[ \t]*\][ \t]*(?:#.*)?$")
+_ANY_HEADER = re.compile(r"^[ \t]*\[")
+
+
+def toml_number(x: float) -> str:
+    """``x`` as a TOML float, six significant digits (``24.1``, ``0.0``, ``1.5e-05``)."""
+    s = f"{float(x):.6g}"
+    if s in ("-0", "0"):
+        return "0.0"
+    return s if any(ch in s for ch in ".en") else s + ".0"
+
+
+def edit_profile_text(text: str, changes: dict[str, dict[str, str]], source: str) -> str:
+    """``text`` of a profile with the keys in ``changes`` ({table: {key: TOML value}}) set, every other byte
+    kept. A key that is there has only its value replaced (its spacing and comment stay); a missing key is added
+    as ``key = value`` after the table's last key. The result is checked by parsing both texts: everything but
+    the changed keys must be equal, or nothing is written (a ConfigError says why)."""
+    lines = text.splitlines(keepends=True)
+    newline = "\r\n" if "\r\n" in text else "\n"
+    for table, values in changes.items():
+        start = next((i for i, line in enumerate(lines)
+                      if (m := _TABLE.match(line.rstrip("\r\n"))) and m.group("name").strip() == table), None)
+        if start is None:
+            # (no square brackets in messages: the console reads them as markup)
+            raise ConfigError(source, table, f"no table {table!r} to update; expected a table header for it "
+                              "and one key per line")
+        end = next((i for i in range(start + 1, len(lines)) if _ANY_HEADER.match(lines[i])), len(lines))
+        last_key = start
+        todo = dict(values)
+        for i in range(start + 1, end):
+            body = lines[i].rstrip("\r\n")
+            if _ANY_KEY.match(body):
+                last_key = i
+            m = _KEY_VALUE.match(body)
+            key = m.group("key").strip("\"'") if m else None
+            if key in todo:
+                ending = lines[i][len(body):]
+                lines[i] = (m.group("lead") + m.group("key") + m.group("eq") + todo.pop(key) + m.group("tail")
+                            + ending)
+            elif (k := _ANY_KEY.match(body)) and k.group("key").strip("\"'") in todo:
+                raise ConfigError(source, f"{table}.{k.group('key')}", "is not a plain number on one line; "
+                                  "cannot update it in place")
+        if todo:
+            add = "".join(f"{key} = {value}{newline}" for key, value in todo.items())
+            if not lines[last_key].endswith(("\n", "\r")):
+                lines[last_key] += newline
+            lines.insert(last_key + 1, add)
+    new_text = "".join(lines)
+    try:
+        before, after = tomllib.loads(text), tomllib.loads(new_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(source, None, f"could not be updated safely ({exc}); the file was left as it was") from None
+    expected = {**before}
+    for table, values in changes.items():
+        expected[table] = {**before.get(table, {}), **{k: tomllib.loads(f"x = {v}")["x"] for k, v in values.items()}}
+    if after != expected:
+        raise ConfigError(source, None, "could not be updated safely (its drag tables are not one key per line); "
+                          "the file was left as it was")
+    return new_text
+
+
+def write_profile(path: Path, axis: str, fit: TowTankFit, margin: float) -> dict[str, Any]:
+    """Put the physical fit of ``axis`` into the profile at ``path``: d into [drag], d̄ = (1 + margin)·d into
+    [drag_bound]; returns what changed."""
+    if not path.is_file():
+        raise AsvopsError(f"{path}: no such profile file (give the path of the profile TOML to update)")
+    old = load_profile(path)  # a profile that does not load is not edited
+    linear_name, quadratic_name = TOW_COEFFICIENTS[axis]
+    new_values = {linear_name: fit.physical.linear}
+    if quadratic_name is not None:
+        new_values[quadratic_name] = fit.physical.quadratic
+    drag, bound = {}, {}
+    for key, value in new_values.items():
+        d = float(toml_number(value))
+        drag[key] = toml_number(d)
+        bound[key] = toml_number(max(float(toml_number((1.0 + margin) * d)), d))
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(str(path), None, "not a text file (not UTF-8)") from None
+    new_text = edit_profile_text(text, {"drag": drag, "drag_bound": bound}, str(path))
+    parse_profile(tomllib.loads(new_text), str(path))  # the result must be a valid profile before it is written
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(new_text.encode("utf-8"))
+        os.chmod(tmp, path.stat().st_mode & 0o7777)
+        os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise AsvopsError(f"{path}: cannot be written: {exc.strerror or exc}") from None
+    idx = {name: DRAG_NAMES.index(name) for name in new_values}
+    return {"path": str(path), "margin": margin,
+            "drag": {k: float(v) for k, v in drag.items()}, "drag_bound": {k: float(v) for k, v in bound.items()},
+            "previous_drag": {k: float(old.drag[i]) for k, i in idx.items()},
+            "previous_drag_bound": {k: float(old.drag_bound[i]) for k, i in idx.items()}}
+
+
+# ------------------------------------------------------------------------------------------------ tow tank
+
+
+def _num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def tow_report(path: Path, axis: str, speed_col: str, force_col: str, fit: TowTankFit) -> dict[str, Any]:
+    f, p = fit.free, fit.physical
+    linear_name, quadratic_name = TOW_COEFFICIENTS[axis]
+    return {
+        "source": "tow-tank", "file": str(path), "axis": axis, "columns": {"speed": speed_col, "force": force_col},
+        "n": fit.n, "mirrored": int(fit.mirrored.sum()),
+        "free": {"a": f.a, "b": f.b, "c": f.c, "se_a": f.se_a, "se_b": f.se_b, "se_c": f.se_c, "r2": _num(f.r2),
+                 "rms": f.rms, "n": f.n},
+        "physical": {"linear": p.linear, "quadratic": p.quadratic, "se_linear": _num(p.se_linear),
+                     "se_quadratic": _num(p.se_quadratic), "linear_at_bound": p.linear_at_bound,
+                     "quadratic_at_bound": p.quadratic_at_bound, "fixed_quadratic": p.fixed_quadratic,
+                     "names": {"linear": linear_name, "quadratic": quadratic_name}, "r2": _num(p.r2), "rms": p.rms,
+                     "n": p.n},
+        "r2": {"free": _num(f.r2), "physical": _num(p.r2)},
+    }
+
+
+def _pm(value: float, se: float) -> tuple[str, str]:
+    return f"{value:.4g}", ("—" if not math.isfinite(se) else f"{se:.2g}")
+
+
+def _print_tow(report: dict[str, Any], axis: str) -> None:
+    _, fu, lu, qu = _UNITS[axis]
+    f, p = report["free"], report["physical"]
+    names = p["names"]
+    linear, quadratic = names["linear"], names["quadratic"]
+    x = {"surge": "u", "sway": "v", "yaw": "r"}[axis]
+    physical = f"{linear}·{x}" + ("" if p["fixed_quadratic"] else f" + {quadratic}·|{x}|{x}, both >= 0")
+    table = Table(title=f"asvops calibrate drag: {axis} from {report['file']} ({report['n']} points)",
+                  caption=f"free: a·{x}² + b·{x} + c (the paper's Fig. 14 form); physical: {physical}")
+    for col in ("fit", "coefficient", "value", "std. error", "R²", f"RMS resid. ({fu})"):
+        table.add_column(col, justify="left" if col in ("fit", "coefficient") else "right")
+    table.add_row("free", f"a ({qu})", *_pm(f["a"], f["se_a"]), _fmt(f["r2"], ".4f"), f"{f['rms']:.3g}")
+    table.add_row("", f"b ({lu})", *_pm(f["b"], f["se_b"]), "", "")
+    table.add_row("", f"c ({fu})", *_pm(f["c"], f["se_c"]), "", "", end_section=True)
+    lin_se = "at bound 0" if p["linear_at_bound"] else _pm(p["linear"], p["se_linear"] or math.nan)[1]
+    table.add_row("physical", f"{linear} ({lu})", f"{p['linear']:.4g}", lin_se, _fmt(p["r2"], ".4f"),
+                  f"{p['rms']:.3g}")
+    if not p["fixed_quadratic"]:
+        q_se = "at bound 0" if p["quadratic_at_bound"] else _pm(p["quadratic"], p["se_quadratic"] or math.nan)[1]
+        table.add_row("", f"{quadratic} ({qu})", f"{p['quadratic']:.4g}", q_se, "", "")
+    out.print(table)
+    if report["mirrored"]:
+        out.print(f"{report['mirrored']} rows with negative speed were mirrored to (−u, −force): drag is odd, "
+                  "so the physical fit is unchanged and the free quadratic describes the forward half")
+    at = [names[k] for k in ("linear", "quadratic") if p[f"{k}_at_bound"]]
+    if at:
+        out.print(f"{' and '.join(at)} sits at its bound 0 (the data would make it negative); it has no standard "
+                  "error and the other's is conditional on it being 0")
+    if p["fixed_quadratic"]:
+        out.print("yaw: the model's V(ν) has no |r|r term (N_vr multiplies |v|r, zero in a pure spin), so the "
+                  "physical fit is N_r·r alone")
+    if "plot" in report:
+        out.print(f"plot written to {report['plot']}")
+    if "profile" in report:
+        w = report["profile"]
+        changes = ", ".join(f"{k} {w['previous_drag'][k]:g} → {v:g}" for k, v in w["drag"].items())
+        bounds = ", ".join(f"{k} {w['previous_drag_bound'][k]:g} → {v:g}" for k, v in w["drag_bound"].items())
+        out.print(f"profile {w['path']} updated: [drag] {changes}; [drag_bound] {bounds} "
+                  f"(d̄ = (1 + {w['margin']:g})·d, --margin); every other line is unchanged", markup=False)
+        for k, v in w["drag_bound"].items():
+            if v == 0.0:
+                err.print(f"warning: {k} is 0, so its bound d̄ is 0 too: the adaptive law (19) can no longer "
+                          "raise it", markup=False)
+
+
+# ------------------------------------------------------------------------------------------------ field run
+
+
+def _profile_from_recording(rec, path: Path) -> Profile:
+    tomls = [n for n in rec.attachments if n.endswith(".toml")]
+    wanted = rec.metadata.get("profile")
+    ordered = sorted(tomls, key=lambda n: Path(n).stem != wanted)  # the one the metadata names first
+    for name in ordered:
+        try:
+            data = tomllib.loads(rec.attachments[name].decode("utf-8"))
+        except (UnicodeDecodeError, tomllib.TOMLDecodeError):
+            continue
+        if "mass" in data and "thrusters" in data:  # a profile, not the mission
+            return parse_profile(data, f"{path} (attachment {name})")
+    have = ", ".join(rec.attachments) or "none"
+    raise AsvopsError(f"{path}: no vessel profile attached (attachments: {have}); give one with --profile")
+
+
+def _floats_or_none(values: Any, n: int) -> np.ndarray | None:
+    if not isinstance(values, list) or len(values) != n:
+        return None
+    if any(v is None or isinstance(v, bool) or not isinstance(v, (int, float)) for v in values):
+        return None
+    a = np.array(values, dtype=float)
+    return a if np.all(np.isfinite(a)) else None
+
+
+def read_run(path: Path, profile: Profile | None) -> dict[str, Any]:
+    """The arrays :func:`identify_drag` needs from a recording, and what else the report shows."""
+    rec = open_recording(path)
+    prof = profile if profile is not None else _profile_from_recording(rec, path)
+    n_thr = prof.B.shape[1]
+    est, cmd, held = {}, {}, {}
+    d_hat = None
+    for topic, _, m in rec.messages([T.STATE_ESTIMATE, T.MOTORS_COMMAND, T.CONTROL_TRACKING]):
+        if not isinstance(m, dict) or not isinstance(m.get("t"), (int, float)):
+            continue
+        t = float(m["t"])
+        if topic == T.STATE_ESTIMATE:
+            p, nu = _floats_or_none(m.get("p"), 3), _floats_or_none(m.get("nu"), 3)
+            if p is not None and nu is not None:
+                est[t] = (p, nu)
+        elif topic == T.MOTORS_COMMAND:
+            tau = m.get("tau_N")
+            if isinstance(tau, list) and len(tau) != n_thr:
+                raise AsvopsError(f"{path}: the commands drive {len(tau)} thrusters, the profile {prof.name} has "
+                                  f"{n_thr}; give the run's profile with --profile")
+            tau = _floats_or_none(tau, n_thr)
+            if tau is not None:
+                cmd[t] = tau
+        else:
+            held[t] = m.get("hold") is not None
+            dh = m.get("d_hat")
+            if isinstance(dh, list) and len(dh) == 10:
+                d_hat = np.array([math.nan if x is None else float(x) for x in dh])
+    if not cmd:
+        raise AsvopsError(f"{path}: no thrust commands ({T.MOTORS_COMMAND}) recorded; nothing to identify")
+    t = np.array(sorted(cmd))
+    use = np.array([k in est and held.get(k) is False for k in t])
+    if not np.any(use):
+        raise AsvopsError(f"{path}: no control cycle with both a state estimate and thrust applied (not held); "
+                          "nothing to identify")
+    pose = np.array([est[k][0] if k in est else np.zeros(3) for k in t])
+    nu = np.array([est[k][1] if k in est else np.zeros(3) for k in t])
+    tau_net = np.array([cmd[k] for k in t]) @ prof.B.T
+    return {"recording": rec, "profile": prof, "t": t, "pose": pose, "nu": nu, "tau_net": tau_net, "use": use,
+            "held": int(sum(1 for k in t if held.get(k))), "d_hat": d_hat}
+
+
+def log_report(path: Path, run: dict[str, Any], ident: DragIdentification, source: str) -> dict[str, Any]:
+    prof: Profile = run["profile"]
+    d_hat = run["d_hat"]
+    coefficients = {}
+    for j, name in enumerate(DRAG_NAMES):
+        coefficients[name] = {
+            "estimate": _num(ident.d[j]), "se": _num(ident.se[j]), "rel_se": _num(float(ident.rel_se[j])),
+            "status": ident.status[j], "why": ident.why(j), "term_rms": _num(ident.term_rms[j]),
+            "profile": float(prof.drag[j]), "bound": float(prof.drag_bound[j]),
+            "final_d_hat": None if d_hat is None else _num(d_hat[j]),
+        }
+    warnings = []
+    for i, axis in enumerate(AXES):
+        cols = [j for j in AXIS_COEFFICIENTS[axis] if ident.status[j] != FIXED]
+        if cols and not ident.axis_identified(axis):
+            warnings.append(f"the run does not excite {axis} enough to identify its drag "
+                            f"(peak {('|u|', '|v|', '|r|')[i]} {ident.peak_speed[i]:.3g} "
+                            f"{('m/s', 'm/s', 'rad/s')[i]}): " + "; ".join(f"{DRAG_NAMES[j]}: {ident.why(j)}"
+                                                                         for j in cols))
+    for j, name in enumerate(DRAG_NAMES):
+        if ident.status[j] == IDENTIFIED and ident.d[j] < 0:
+            warnings.append(f"{name} = {ident.d[j]:.3g} is negative; a profile's drag must be >= 0")
+    if source == "pose" and ident.max_turn_rad > 0.5:
+        warnings.append(f"the hull turns up to {ident.max_turn_rad:.2g} rad within the {ident.window_s:.1f} s "
+                        "smoothing: velocities from the pose track are smeared (try a shorter --window, or "
+                        "--velocity-from nu)")
+    rec = run["recording"]
+    if not rec.complete:
+        warnings.insert(0, f"the recording is not complete: {rec.salvage_note}")
+    return {
+        "source": "log", "file": str(path), "profile": prof.name, "profile_source": prof.source,
+        "velocity_from": source, "lag_s": ident.lag_s, "window_s": ident.window_s, "polyorder": ident.polyorder,
+        "samples": ident.n_samples, "segments": ident.n_segments, "cycles": len(run["t"]),
+        "held_cycles": run["held"], "max_rel_se": ident.max_rel_se, "min_share": ident.min_share,
+        "max_turn_rad": ident.max_turn_rad,
+        "coefficients": coefficients,
+        "axes": {axis: {"rms_residual": float(ident.rms_residual[i]), "r2": _num(float(ident.r2[i])),
+                        "balance_rms": float(ident.balance_rms[i]), "peak_speed": float(ident.peak_speed[i]),
+                        "identified": ident.axis_identified(axis)} for i, axis in enumerate(AXES)},
+        "warnings": warnings,
+    }
+
+
+def _fmt(x: float | None, spec: str = ".4g") -> str:
+    return "—" if x is None else format(x, spec)
+
+
+def _print_log(report: dict[str, Any]) -> None:
+    table = Table(title=f"asvops calibrate drag: {report['file']} on {report['profile']} "
+                        f"({report['samples']} samples)")
+    for col in ("", "estimate", "± SE", "rel. SE", "profile d", "d̄", "final d̂", "status"):
+        table.add_column(col, justify="left" if col in ("", "status") else "right", no_wrap=True)
+    for name, c in report["coefficients"].items():
+        style = {"identified": "green", "weak": "yellow"}.get(c["status"], "dim")
+        rel = "—" if c["rel_se"] is None else (f"{100 * c['rel_se']:.0f} %" if c["rel_se"] < 10 else "> 999 %")
+        table.add_row(name, _fmt(c["estimate"], ".3g"), _fmt(c["se"], ".2g"), rel, _fmt(c["profile"], ".3g"),
+                      _fmt(c["bound"], ".3g"), _fmt(c["final_d_hat"], ".3g"), f"[{style}]{c['status']}[/]")
+    out.print(table)
+    src = "the estimator's pose track" if report["velocity_from"] == "pose" else "the estimator's ν"
+    stretches = f"{report['segments']} stretch" + ("es" if report["segments"] != 1 else "")
+    out.print(f"least squares on M ν̇ + C(ν)ν + V(ν)d = τ over {report['samples']} samples in {stretches} "
+              f"({report['held_cycles']} held cycles left out); ν̇ by Savitzky-Golay over "
+              f"{report['window_s']:.1f} s from {src}; τ = B·(the commands sent on /motors/command), assumed to "
+              f"reach the water through a first-order thruster lag of {report['lag_s']:g} s (--lag)",
+              markup=False)
+    out.print(f"identified: relative SE <= {report['max_rel_se']:.0%}, its force at least the axis's residual and "
+              f">= {report['min_share']:.0%} of the axis's force balance; the standard errors cover noise, not "
+              "errors in the mass, the thrust map or the lag", markup=False)
+    for w in report["warnings"]:
+        err.print(f"warning: {w}", markup=False, soft_wrap=True)
+
+
+# ------------------------------------------------------------------------------------------------ command
+
+
+@app.command("drag")
+def drag(
+    data: Path | None = typer.Argument(None, metavar="DATA.csv",
+                                       help="Tow-tank CSV with a header row: speed (m/s; yaw: rate, rad/s) and force "
+                                            "(N; yaw: moment, N·m)."),
+    axis: str = typer.Option("surge", "--axis", help="The tow-tank axis: surge, sway or yaw."),
+    speed_col: str = typer.Option("speed", "--speed-col", help="The CSV column with the speed (or yaw rate)."),
+    force_col: str = typer.Option("force", "--force-col", help="The CSV column with the force (or moment)."),
+    plot: Path | None = typer.Option(None, "--plot", help="Write the data and both fits (like Fig. 14) to this PNG."),
+    write_profile_path: Path | None = typer.Option(None, "--write-profile",
+                                                   help="Put the physical fit and its bounds into this profile file."),
+    margin: float = typer.Option(0.2, "--margin", help="Bounds written with --write-profile: d̄ = (1 + margin)·d."),
+    from_log: Path | None = typer.Option(None, "--from-log", help="Identify all ten coefficients from this recording."),
+    profile: str | None = typer.Option(None, "--profile", help="With --from-log: use this profile instead of the "
+                                                               "one attached to the recording."),
+    lag: float = typer.Option(0.2, "--lag", help="With --from-log: the thrusters' time constant in seconds."),
+    window: float = typer.Option(2.0, "--window", help="With --from-log: the Savitzky-Golay window in seconds."),
+    source: str = typer.Option("pose", "--velocity-from", help="With --from-log: differentiate the estimator's "
+                                                               "pose track (pose) or its velocity (nu)."),
+    coefficients: str | None = typer.Option(None, "--coefficients",
+                                            help="With --from-log: fit only these (comma-separated, e.g. "
+                                                 "X_u,Y_v,N_r); the others are held at 0."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
+) -> None:
+    """Fit drag from tow-tank DATA.csv, or identify it from a recorded run with --from-log.
+
+    Tow tank: the paper's free quadratic a·u² + b·u + c and the physical model (linear + quadratic, both >= 0),
+    with standard errors, R² and RMS residuals. Rows towed backwards (u < 0) are mirrored to (−u, −force): drag
+    is odd, so the physical fit is unchanged and the free quadratic describes the forward half.
+    """
+    if (data is None) == (from_log is None):
+        raise typer.BadParameter("give either tow-tank DATA.csv or --from-log RUN.mcap (one of them)",
+                                 param_hint="DATA")
+    if from_log is not None:
+        if write_profile_path is not None or plot is not None:
+            raise typer.BadParameter("--write-profile and --plot work with tow-tank data only",
+                                     param_hint="--from-log")
+        _from_log(from_log, profile, lag, window, source, coefficients, as_json)
+        return
+    if axis not in AXES:
+        raise typer.BadParameter(f"expected surge, sway or yaw, got {axis!r}", param_hint="--axis")
+    if not (margin >= 0 and math.isfinite(margin)):
+        raise typer.BadParameter(f"expected a margin >= 0, got {margin}", param_hint="--margin")
+    speed, force = read_tow_csv(data, speed_col, force_col)
+    try:
+        fit = fit_tow_tank(speed, force, quadratic=TOW_COEFFICIENTS[axis][1] is not None)
+    except InputError as exc:
+        raise AsvopsError(f"{data}: {exc}") from None
+    report = tow_report(data, axis, speed_col, force_col, fit)
+    if plot is not None:
+        su, fu, _, _ = _UNITS[axis]
+        what = {"surge": ("surge speed u", "drag force"), "sway": ("sway speed v", "drag force"),
+                "yaw": ("yaw rate r", "drag moment")}[axis]
+        linear_name, quadratic_name = TOW_COEFFICIENTS[axis]
+        report["plot"] = str(plots.drag_fit_figure(
+            fit, f"{axis} drag from {data.name}", plot, speed_label=f"{what[0]} ({su})",
+            force_label=f"{what[1]} ({fu})", linear_name=linear_name, quadratic_name=quadratic_name))
+    if write_profile_path is not None:
+        report["profile"] = write_profile(write_profile_path, axis, fit, margin)
+    if as_json:
+        print_json(report)
+        return
+    _print_tow(report, axis)
+
+
+def _from_log(path: Path, profile: str | None, lag: float, window: float, source: str, coefficients: str | None,
+              as_json: bool) -> None:
+    if source not in ("pose", "nu"):
+        raise typer.BadParameter(f"expected pose or nu, got {source!r}", param_hint="--velocity-from")
+    if not (lag >= 0 and math.isfinite(lag)):
+        raise typer.BadParameter(f"expected a time constant >= 0, got {lag}", param_hint="--lag")
+    if not (window > 0 and math.isfinite(window)):
+        raise typer.BadParameter(f"expected a window in seconds > 0, got {window}", param_hint="--window")
+    names = None
+    if coefficients is not None:
+        names = [c.strip() for c in coefficients.split(",") if c.strip()]
+        bad = [c for c in names if c not in DRAG_NAMES]
+        if bad or not names:
+            raise typer.BadParameter(f"expected names among {', '.join(DRAG_NAMES)}, got {coefficients!r}",
+                                     param_hint="--coefficients")
+    run = read_run(path, load_profile(profile) if profile else None)
+    try:
+        ident = identify_drag(run["t"], run["tau_net"], run["profile"].body, use=run["use"], lag_s=lag,
+                              window_s=window, coefficients=names, **{source: run[source]})
+    except InputError as exc:
+        raise AsvopsError(f"{path}: {exc}") from None
+    report = log_report(path, run, ident, source)
+    if as_json:
+        print_json(report)
+        for w in report["warnings"]:
+            err.print(f"warning: {w}", markup=False, soft_wrap=True)
+        return
+    _print_log(report)
+
