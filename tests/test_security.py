@@ -372,17 +372,28 @@ def test_a_log_folder_that_is_a_symlink_is_followed_once(tmp_path):
 
 
 def test_run_mission_puts_a_hostile_named_recording_inside_the_log_folder(tmp_path, outside, capsys, monkeypatch):
-    # the CLI path end to end, in-process: mission name → run_file_name → open_in_log_dir; the mock vessel is
-    # stubbed to stop the run right after the recording is opened
+    # the CLI path end to end, in-process: mission name → run_file_name → open_in_log_dir; the mock vessel and
+    # the run are stubbed, so the command stops right after the recording is opened
     import asvops.cli.run as run_cli
     from asvops.cli import main
     from asvops.errors import AsvopsError
+
+    class NoVessel:
+        def __init__(self, *a, **k):
+            pass
+
+        def ports(self):
+            return {"gps": "/dev/null", "compass": "/dev/null", "roboteq": ["/dev/null"]}
+
+        def close(self):
+            pass
 
     class Stop:
         def __init__(self, *a, **k):
             raise AsvopsError("stopped here by the test")
 
-    monkeypatch.setattr(run_cli, "MockVessel", Stop)
+    monkeypatch.setattr(run_cli, "MockVessel", NoVessel)
+    monkeypatch.setattr(run_cli, "MissionRun", Stop)
     mission = tmp_path / "evil.toml"
     text = TANK_MISSION.replace('name = "tank-setpoint"', 'name = "../../outside/victim"')
     mission.write_text(text.replace('profile = "usna-tank"', f'profile = "{PROFILES_DIR / "usna-tank.toml"}"'))

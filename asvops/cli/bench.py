@@ -396,6 +396,25 @@ def latency_section(opts: BenchOptions) -> SectionResult:
 
 
 # --------------------------------------------------------------------------------------------------------
+# replay: ``replay log --rerun`` of a long recording
+
+def replay_section(opts: BenchOptions) -> SectionResult:
+    """``replay log --rerun`` (open, read, rerun every tick through the step, compare, summarise) of a synthetic
+    10 Hz recording: an hour at the default --samples 500 (--samples × 7.2 s)."""
+    from asvops.replay import benchmark_rerun
+
+    r = benchmark_rerun(min(3600.0, opts.samples * 7.2), seed=opts.seed)
+    result = SectionResult(columns=[("duration_s", "recorded s"), ("ticks", "ticks"), ("wall_s", "wall s"),
+                                    ("cpu_s", "CPU s"), ("ticks_per_s", "ticks / s"),
+                                    ("x_real_time", "× real time"), ("max_command_deviation", "max |Δ command|")])
+    result.rows.append({k: r[k] for k, _ in result.columns})
+    result.checks = [_check("rerun, × real time", r["x_real_time"], 300.0, at_most=False),
+                     _check("rerun, largest command deviation", r["max_command_deviation"], 0.0)]
+    result.notes.append(f"writing the recording ({r['file_bytes'] / 1e6:.0f} MB) took {r['prepare_s']:.1f} s, "
+                        "not timed.")
+    return result
+
+# --------------------------------------------------------------------------------------------------------
 # load: long runs of the real loop on the mock (opt-in: minutes of wall time)
 
 def _rss_kb(pid: int) -> int | None:
@@ -501,6 +520,7 @@ SECTIONS: list[Section] = [
     Section("recorder", "Recorder cost: one loop cycle with and without the MCAP recording", recorder_section),
     Section("latency", "Latency: GPS sentence at the mock → motor command at the mock, over ptys",
             latency_section),
+    Section("replay", "replay log --rerun of a long 10 Hz recording", replay_section),
     Section("load", "Load: long missions on the mock, memory and timing", load_section, default=False),
 ]
 

@@ -135,8 +135,9 @@ def mission(
         raise typer.BadParameter(f"expected roboteq or rabbit, got {wiring!r}", param_hint="--wiring")
     if method not in ("feasible", "paper"):
         raise typer.BadParameter(f"expected feasible or paper, got {method!r}", param_hint="--method")
-    from asvops.recording.writer import open_in_log_dir, run_file_name
+    from asvops.recording.writer import log_folder, open_in_log_dir, run_file_name
 
+    log_folder(log_dir)  # a log folder that cannot be is refused before anything starts
     vessel = None
     try:
         if mock:

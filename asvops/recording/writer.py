@@ -104,14 +104,8 @@ def _nofollow_opener(path: str, flags: int) -> int:
     return os.open(path, flags | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0), 0o644)
 
 
-def open_in_log_dir(log_dir: str | os.PathLike, name: str) -> IO[bytes]:
-    """A new file ``name`` directly inside ``log_dir``, opened for binary writing (``.name`` is its path).
-
-    ``log_dir`` is created if missing and may itself be a symlink (it is resolved first). ``name`` must be a file
-    name, or an absolute path whose folder is ``log_dir``: no ``..``, no sub-folders, nothing outside. The file is
-    created exclusively and without following a symlink, so an existing file (or a planted symlink) is never
-    written through: a suffix ``-1``, ``-2``, … is added instead.
-    """
+def log_folder(log_dir: str | os.PathLike) -> Path:
+    """``log_dir`` created if missing and resolved; RecordingError if it cannot be, or is not a folder."""
     try:
         root = Path(log_dir).expanduser()
         root.mkdir(parents=True, exist_ok=True)
@@ -120,6 +114,18 @@ def open_in_log_dir(log_dir: str | os.PathLike, name: str) -> IO[bytes]:
         raise RecordingError(f"log folder {log_dir}: cannot be created or opened: {exc}") from None
     if not root.is_dir():
         raise RecordingError(f"log folder {root}: exists but is not a folder")
+    return root
+
+
+def open_in_log_dir(log_dir: str | os.PathLike, name: str) -> IO[bytes]:
+    """A new file ``name`` directly inside ``log_dir``, opened for binary writing (``.name`` is its path).
+
+    ``log_dir`` is created if missing and may itself be a symlink (it is resolved first). ``name`` must be a file
+    name, or an absolute path whose folder is ``log_dir``: no ``..``, no sub-folders, nothing outside. The file is
+    created exclusively and without following a symlink, so an existing file (or a planted symlink) is never
+    written through: a suffix ``-1``, ``-2``, … is added instead.
+    """
+    root = log_folder(log_dir)
     p = Path(name)
     if not name or ".." in p.parts or "\0" in name:
         raise RecordingError(f"recording name {name!r}: expected a plain file name inside {root}")

@@ -69,3 +69,11 @@ def test_bench_latency_section_times_fixes_through_the_mock():
         # the parts add up to the whole, sample by sample, so their medians bracket it loosely
         assert row["in_median_ms"] + row["out_median_ms"] < row["p99_ms"] + row["wait_p99_ms"] + 1e-9
     assert {c["name"] for c in section["checks"]} >= {"missed cycles at 50 Hz"}
+
+
+def test_bench_replay_section_reruns_exactly():
+    result = runner.invoke(app, ["bench", "--json", "--section", "replay", "--samples", "10", "--repeats", "1"])
+    assert result.exit_code == 0, result.output
+    (section,) = json.loads(result.stdout)["sections"]
+    (row,) = section["rows"]
+    assert row["ticks"] == 720 and row["max_command_deviation"] == 0 and row["x_real_time"] > 0

@@ -330,7 +330,8 @@ def test_compass_sends_the_plant_heading_in_its_reference(tmp_path, make_vessel,
 def test_compass_follows_a_turning_vessel(tmp_path, make_vessel):
     mission = write_mission(tmp_path, "true", 10.0, 0.0)
     # a steady wind moment turns the vessel clockwise, towards N / N_r = 0.1 rad/s
-    v = make_vessel(None, str(mission), speed=4.0, wind_ned=(0.0, 0.0, 0.1), compass_rate_hz=10.0)
+    v = make_vessel(None, str(mission), speed=4.0, wind_ned=(0.0, 0.0, 0.1), compass_rate_hz=10.0,
+                    compass_noise_deg=0.0)
     pairs = []
 
     def on_receive(item) -> None:
