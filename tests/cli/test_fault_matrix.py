@@ -285,3 +285,21 @@ def test_the_hub_watchdog_tripping_during_a_stall_is_recorded_and_survived(tmp_p
     # after the stall the inputs were stale: held, then resumed
     assert ticks.event("thrust zeroed:") and ticks.event("inputs good again")
     assert any(e for e, t in ticks.events if "inputs good again" in e and t > t_wdt)
+
+
+def test_a_motor_fault_reported_by_the_hub_leaves_those_thrusters_out(tmp_path):
+    mission = hold_mission(tmp_path, ROOT / "profiles" / "usna-tank.toml", 30.0)
+    logs = tmp_path / "logs"
+    cmd = [sys.executable, "-m", "asvops", "run", "mission", str(mission), "--mock", "--speed", repr(SPEED),
+           "--wiring", "rabbit", "--no-dashboard", "--json", "--log-dir", str(logs),
+           "--mock-arg=--fault=15:hub_motor_fault::12"]  # bits 2 and 3: P3, P4, which the rest can do without
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    summary = json.loads(proc.stdout)
+    assert proc.returncode == 0, (summary["reason"], proc.stderr[-2000:])
+    (path,) = logs.glob("*.mcap")
+    rec = open_recording(path)
+    plans = [m for _, _, m in rec.messages([T.RUN_PLAN])]
+    assert plans[-1]["disabled_thrusters"] == [2, 3]
+    ticks = Ticks(rec)
+    assert ticks.event("hub reports") or ticks.event("faults")
+    assert all(ticks.tau[t][2] == 0 and ticks.tau[t][3] == 0 for t in ticks.t if t >= plans[-1]["t_start"])
