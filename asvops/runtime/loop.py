@@ -284,7 +284,7 @@ class MissionRun:
         progress("ports", f"GPS {cfg.ports.gps}, compass {cfg.ports.compass}", True)
         self.motors = open_motors(prof, cfg.ports.wiring, cfg.ports.motors, tap_for=self._tap,
                                   time_scale=cfg.speed)
-        if not self.motors.stop_all(wait=max(0.2, 1.0 / cfg.speed)):
+        if not self.motors.stop_all(wait=1.0):  # wall seconds: nothing moves yet, a busy host may be slow
             raise DeviceError(f"the motor controllers ({cfg.ports.wiring}: {', '.join(cfg.ports.motors)}) did not "
                               "acknowledge a zero command")
         progress("motors", f"{cfg.ports.wiring}: {len(cfg.ports.motors)} port(s) echo and acknowledge", True)

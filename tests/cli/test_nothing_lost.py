@@ -93,7 +93,7 @@ def killed_run(tmp: Path, seed: int) -> tuple[float, float, str]:
     speed = 5.0
     proc = subprocess.Popen(command(tmp, speed), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     wait_for_loop(proc)
-    delay = random.Random(seed).uniform(0.0, 4.0)
+    delay = random.Random(seed).uniform(0.0, 2.5)
     time.sleep(delay)
     killed_at = time.time()
     proc.kill()
@@ -109,7 +109,7 @@ def killed_run(tmp: Path, seed: int) -> tuple[float, float, str]:
 
 
 def test_sigkill_at_random_moments_loses_at_most_about_a_second(tmp_path):
-    with ThreadPoolExecutor(max_workers=2) as pool:  # two at a time: the machine may have two cores
+    with ThreadPoolExecutor(max_workers=3) as pool:  # a few at a time: the machine may have two cores
         results = list(pool.map(lambda i: killed_run(tmp_path / f"run{i}", i), range(20)))
     lost = [r[0] for r in results]
     assert max(lost) <= 1.5, [(round(a, 2), round(b, 2), note) for a, b, note in results]

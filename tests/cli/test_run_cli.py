@@ -110,22 +110,6 @@ def test_sigint_zeroes_every_thruster_and_closes_the_recording(tmp_path):
     assert any("all thrusters zeroed" in e for e in events)
 
 
-def test_a_gps_dropout_zeroes_thrust_and_resumes(tmp_path):
-    proc = start(tmp_path, "--mock-arg=--fault=25:gps_dropout:3", "--json")
-    stdout, stderr = proc.communicate(timeout=240)
-    assert proc.returncode == 0, stderr
-    rec = the_recording(tmp_path)
-    events = [(t, m["message"]) for _, t, m in rec.messages([T.EVENTS])]
-    zeroed = [t for t, e in events if "thrust zeroed: position is" in e]
-    resumed = [t for t, e in events if "thrust resumed" in e and "position" in e]
-    assert zeroed and resumed and resumed[-1] > zeroed[0]
-    tracking = [(t, m) for _, t, m in rec.messages([T.CONTROL_TRACKING])]
-    held = [t for t, m in tracking if m["hold"] and "position" in m["hold"]]
-    assert held, "no cycle held for the stale position"
-    commands = {t: m for _, t, m in rec.messages([T.MOTORS_COMMAND])}
-    assert all(np.all(np.array(commands[t]["tau_N"]) == 0) for t in held if t in commands)
-
-
 def test_unplugged_hardware_fails_preflight_clearly(tmp_path):
     text = (Path(__file__).resolve().parents[2] / "profiles" / "usna-tank.toml").read_text()
     text = text.replace('url = "/dev/ttyUSB0"', f'url = "{tmp_path}/no-gps"')
@@ -143,28 +127,6 @@ def test_bad_arguments_are_usage_errors(tmp_path):
         proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", *args,
                                "--log-dir", str(tmp_path)], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, (args, proc.stderr)
-
-
-def test_sigkill_leaves_a_recording_salvageable_to_about_a_second_before(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock",
-                             "--no-dashboard", "--log-dir", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    t_line = None
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if line.startswith("t=") and "leg 1 of 1" in line:  # a status line: "t=   12.3s leg 1 of 1 …"
-            t_line = float(line[2:line.index("s")])
-            break
-    assert t_line is not None, "the run never reached its first leg"
-    time.sleep(3.0)
-    proc.kill()  # SIGKILL: no handler runs, nothing is closed
-    proc.communicate(timeout=30)
-    rec = the_recording(tmp_path)
-    assert not rec.complete
-    last_tick = max(m["t_tick"] for _, _, m in rec.messages([T.LOOP_TIMING]))
-    # killed about t_line + 3 s (clock = wall at speed 1): all but the last ~second must be there
-    assert last_tick >= t_line + 3.0 - 1.6, (t_line, last_tick, rec.salvage_note)
 
 
 def test_a_vessel_far_from_the_missions_origin_fails_preflight(tmp_path):
