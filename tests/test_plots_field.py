@@ -3,8 +3,6 @@ nulls, and the heading unwrapping behind the heading panel checked against the c
 
 import math
 import struct
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,24 +14,6 @@ from asvops.recording import topics as T
 
 T0 = 1_800_000_000_000_000_000
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-
-def mock_run_recording(tmp_path_factory) -> Path:
-    """The recording of one ``asvops run mission --mock``, made once per test session: the modules that need a
-    real run find it in the session's base temporary folder."""
-    root = tmp_path_factory.getbasetemp() / "shared-mock-run"
-    found = sorted(root.glob("*.mcap")) if root.is_dir() else []
-    if found:
-        return found[0]
-    work = tmp_path_factory.mktemp("mock-run-in-progress")
-    proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed",
-                           "10", "--no-dashboard", "--log-dir", str(work)], capture_output=True, text=True,
-                          timeout=300, check=False)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    files = sorted(work.glob("*.mcap"))
-    assert len(files) == 1, files
-    work.rename(root)  # only a finished run is ever found
-    return root / files[0].name
 
 
 def png_size(path: Path) -> tuple[int, int]:
@@ -53,8 +33,8 @@ def write(path: Path, messages) -> Path:
     return path
 
 
-def test_real_run_gives_a_png(tmp_path_factory, tmp_path):
-    rec = open_recording(mock_run_recording(tmp_path_factory))
+def test_real_run_gives_a_png(mock_run, tmp_path):
+    rec = open_recording(mock_run)
     out = field_figures(rec, tmp_path / "field.png")
     assert out == tmp_path / "field.png"
     w, h = png_size(out)

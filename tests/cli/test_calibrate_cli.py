@@ -196,17 +196,10 @@ def test_bad_arguments_exit_2(tmp_path, capsys):
 
 
 @pytest.fixture(scope="module")
-def mock_recording(tmp_path_factory) -> Path:
-    """One real mock run of the tank set-point mission (the mock's truth is the profile's drag, with 0.2 s of
-    thruster lag)."""
-    folder = tmp_path_factory.mktemp("calibrate-run")
-    proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed",
-                           "10", "--no-dashboard", "--log-dir", str(folder)], capture_output=True, text=True,
-                          timeout=240)
-    assert proc.returncode == 0, proc.stderr
-    files = list(folder.glob("*.mcap"))
-    assert len(files) == 1
-    return files[0]
+def mock_recording(mock_run) -> Path:
+    """A real mock run of the tank set-point mission (the mock's truth is the profile's drag, with 0.2 s of
+    thruster lag), shared with the other tests."""
+    return mock_run
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:

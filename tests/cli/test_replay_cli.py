@@ -22,28 +22,9 @@ from asvops.recording import topics as T
 from asvops.recording.reader import open_recording
 
 
-def mock_recording(tmp_path_factory) -> Path:
-    """The path of one mock run's recording, made on first use and shared through the session's folder."""
-    root = tmp_path_factory.getbasetemp() / "replay-mock-run"
-    marker = root / "made"
-    if not marker.exists():
-        root.mkdir(exist_ok=True)
-        for old in root.glob("*.mcap"):
-            old.unlink()
-        # the second AX3500 (P3, P4) goes silent 40 s in: the loop re-plans without them half-way
-        proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed",
-                               "10", "--no-dashboard", "--log-dir", str(root), "--mock-arg=--fault=40:motor_silent::1"],
-                              capture_output=True, text=True, timeout=300)
-        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-        marker.write_text("")
-    files = list(root.glob("*.mcap"))
-    assert len(files) == 1, files
-    return files[0]
-
-
 @pytest.fixture(scope="module")
-def log_path(tmp_path_factory) -> Path:
-    return mock_recording(tmp_path_factory)
+def log_path(mock_run) -> Path:
+    return mock_run
 
 
 @pytest.fixture

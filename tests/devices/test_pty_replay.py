@@ -5,12 +5,9 @@ late, stoppable, and the GPS bytes of a real mock run decoding to the same NMEA 
 import math
 import os
 import select
-import subprocess
-import sys
 import threading
 import time
 from itertools import pairwise
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,24 +16,6 @@ import serial
 from asvops.devices.nmea import NmeaReader
 from asvops.devices.pty_replay import PtyReplay
 from asvops.errors import DeviceError, InputError
-
-
-def mock_run_recording(tmp_path_factory) -> Path:
-    """The recording of one ``asvops run mission --mock``, made once per test session: the modules that need a
-    real run find it in the session's base temporary folder."""
-    root = tmp_path_factory.getbasetemp() / "shared-mock-run"
-    found = sorted(root.glob("*.mcap")) if root.is_dir() else []
-    if found:
-        return found[0]
-    work = tmp_path_factory.mktemp("mock-run-in-progress")
-    proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed",
-                           "10", "--no-dashboard", "--log-dir", str(work)], capture_output=True, text=True,
-                          timeout=300, check=False)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    files = sorted(work.glob("*.mcap"))
-    assert len(files) == 1, files
-    work.rename(root)  # only a finished run is ever found
-    return root / files[0].name
 
 
 def random_stream(rng, n: int, t0: float = 0.0, span: float = 5.0, max_len: int = 60) -> list[tuple[float, bytes]]:
@@ -335,11 +314,11 @@ def test_a_stream_whose_clock_steps_back_keeps_its_byte_order():
         reader.close()
 
 
-def test_replayed_gps_bytes_decode_to_the_recorded_sentences(tmp_path_factory):
+def test_replayed_gps_bytes_decode_to_the_recorded_sentences(mock_run):
     from asvops.recording import open_recording
     from asvops.recording import topics as T
 
-    rec = open_recording(mock_run_recording(tmp_path_factory))
+    rec = open_recording(mock_run)
     stream = [(m["t_arrival"], T.raw_data(m)) for _, _, m in rec.messages("/raw/gps/rx")]
     recorded = b"".join(d for _, d in stream)
     expected = NmeaReader().feed(recorded)

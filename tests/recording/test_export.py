@@ -6,8 +6,6 @@ import base64
 import csv
 import json
 import math
-import subprocess
-import sys
 from itertools import pairwise
 from pathlib import Path
 
@@ -24,27 +22,9 @@ T0 = 1_800_000_000_123_456_789
 RNG_SEED = 20261215
 
 
-def mock_run_recording(tmp_path_factory) -> Path:
-    """The recording of one ``asvops run mission --mock``, made once per test session: the modules that need a
-    real run find it in the session's base temporary folder."""
-    root = tmp_path_factory.getbasetemp() / "shared-mock-run"
-    found = sorted(root.glob("*.mcap")) if root.is_dir() else []
-    if found:
-        return found[0]
-    work = tmp_path_factory.mktemp("mock-run-in-progress")
-    proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed",
-                           "10", "--no-dashboard", "--log-dir", str(work)], capture_output=True, text=True,
-                          timeout=300, check=False)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    files = sorted(work.glob("*.mcap"))
-    assert len(files) == 1, files
-    work.rename(root)  # only a finished run is ever found
-    return root / files[0].name
-
-
 @pytest.fixture(scope="module")
-def real_recording(tmp_path_factory):
-    return open_recording(mock_run_recording(tmp_path_factory))
+def real_recording(mock_run):
+    return open_recording(mock_run)
 
 
 def nasty_float(rng) -> float:
