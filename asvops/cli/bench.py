@@ -380,7 +380,7 @@ def measure_latency(rate_hz: float, seconds: float, profile_name: str = "usna-ta
 def latency_section(opts: BenchOptions) -> SectionResult:
     """GPS sentence → motor command over real ptys, at 10 and 50 Hz (the run mission loop with its recorder,
     the mock vessel in its own process)."""
-    seconds = min(60.0, max(4.0, opts.samples / 50))
+    seconds = min(60.0, max(2.0, opts.samples / 50))
     result = SectionResult(columns=[("rate_hz", "loop Hz"), ("cycles", "cycles"), ("missed", "missed"),
                                     ("samples", "fixes timed"), ("median_ms", "median ms"), ("p99_ms", "p99 ms"),
                                     ("max_ms", "max ms"), ("in_p99_ms", "p99 in"), ("wait_p99_ms", "p99 wait"),

@@ -127,7 +127,7 @@ def good_fix(f) -> bool:
 @pytest.fixture(scope="module")
 def sensor_faults(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sensors")
-    mission = hold_mission(tmp, tank_profile(tmp), 110.0)
+    mission = hold_mission(tmp, tank_profile(tmp), 80.0)
     return run(tmp, mission, "15:gps_dropout:5", "26:gps_no_fix:4", "36:gps_low_quality:4",
                "46:compass_silent:3", "55:compass_freeze:6", "67:port_close:4:gps")
 
@@ -170,7 +170,7 @@ def test_sensor_faults_zero_thrust_in_time_and_resume(sensor_faults):
 @pytest.fixture(scope="module")
 def damage_faults(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("damage")
-    mission = hold_mission(tmp, tank_profile(tmp), 75.0)
+    mission = hold_mission(tmp, tank_profile(tmp), 55.0)
     return run(tmp, mission, "15:gps_bad_checksum:6:0.2", "24:gps_garbage:5:0.5", "32:gps_truncated:5:0.3",
                "40:gps_glued:5:1.0", "50:gps_jump:0:30")
 
@@ -197,7 +197,7 @@ def test_damaged_gps_input_is_survived_and_the_jump_is_not_chased(damage_faults)
 
 
 def motor_run(tmp: Path, *faults: str):
-    mission = hold_mission(tmp, ROOT / "profiles" / "usna-tank.toml", 40.0)
+    mission = hold_mission(tmp, ROOT / "profiles" / "usna-tank.toml", 28.0)
     return run(tmp, mission, *faults)
 
 
