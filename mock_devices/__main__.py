@@ -56,6 +56,10 @@ def _non_negative(text: str) -> float:
     return v
 
 
+def _speed(text: str) -> float:
+    return math.inf if text.strip().lower() == "max" else _positive(text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m mock_devices",
@@ -94,8 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="default: HDM for a magnetic compass_reference, else HDT")
     s.add_argument("--seed", type=int, default=0)
     r = p.add_argument_group("serving")
-    r.add_argument("--speed", type=_positive, default=1.0, metavar="K",
-                   help="run K× faster than real time (plant, sensor rates and watchdogs alike)")
+    r.add_argument("--speed", type=_speed, default=1.0, metavar="K",
+                   help="run K× faster than real time (plant, sensor rates and watchdogs alike); with "
+                        "--lockstep-fds, 'max' runs as fast as the loop allows")
+    r.add_argument("--lockstep-fds", type=_floats(2, "READ_FD,WRITE_FD"), metavar="R,W",
+                   help="serve in lockstep with a loop over these two inherited pipe fds (asvops run mission "
+                        "--mock does this): the vessel's virtual time moves only when the loop waits")
     r.add_argument("--ports-file", metavar="FILE", help="write the device paths here as JSON (atomically)")
     r.add_argument("--link-dir", metavar="DIR", help="a stable symlink per device: DIR/gps, DIR/compass, …")
     r.add_argument("--json", action="store_true", help="print the device paths as one JSON object")
@@ -127,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             faults.extend(load_fault_file(args.faults))
         sentences = tuple(x.strip().upper() for x in args.gps_sentences.split(",") if x.strip())
         options = VesselOptions(
-            wiring=args.wiring, speed=args.speed, truth_drag=args.truth_drag,
+            wiring=args.wiring, speed=args.speed if math.isfinite(args.speed) else 1.0, truth_drag=args.truth_drag,
             truth_drag_scale=args.truth_drag_scale, truth_mass_scale=args.truth_mass_scale, lag_s=args.lag,
             current_ned=args.current, wind_ned=args.wind, gps_noise_m=args.gps_noise, gps_noise_tau_s=args.gps_noise_tau,
             compass_noise_deg=args.compass_noise, gps_rate_hz=args.gps_rate, compass_rate_hz=args.compass_rate,
@@ -145,8 +153,16 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     parent = os.getppid()
+    server = None
+    if args.lockstep_fds is not None:
+        from mock_devices.lockstep import LockstepServer
+        server = LockstepServer(vessel, int(args.lockstep_fds[0]), int(args.lockstep_fds[1]),
+                                pace=None if math.isinf(args.speed) else args.speed)
+    elif math.isinf(args.speed):
+        print("error: --speed max needs --lockstep-fds (on the wall clock a speed is a number)", file=sys.stderr)
+        return 2
     try:
-        paths = vessel.start()
+        paths = vessel.start(serve=server is None)
     except OSError as e:
         print(f"error: cannot start the mock vessel: {e}", file=sys.stderr)
         return 2
@@ -158,6 +174,9 @@ def main(argv: list[str] | None = None) -> int:
                 link = vessel.link(name)
                 print(f"{name:9s} {dev.path}" + (f"  ({link})" if link else ""))
             sys.stdout.flush()
+        if server is not None:
+            server.serve(stop)
+            return 0
         while not stop.wait(0.05):
             if args.exit_with_parent and os.getppid() != parent:
                 break

@@ -196,6 +196,9 @@ class _Device:
         self.dropped = 0
         self.paths: list[str] = []  # every path it had, the current one last
         self.on_io: Callable[[str, str, bytes], object] | None = None  # (device, "rx"|"tx", bytes), as it happens
+        # lockstep (mock_devices.lockstep): output goes onto the simulated wire, and reaches the pty (put) when
+        # its last bit would have
+        self.schedule: Callable[[bytes], object] | None = None
 
     @property
     def path(self) -> str | None:
@@ -252,6 +255,16 @@ class _Device:
         if self.pty is None:
             self.dropped += len(data)
             return
+        if self.schedule is not None:
+            self.schedule(data)
+            return
+        self.put(data)
+
+    def put(self, data: bytes) -> int:
+        """Write ``data`` to the pty now; returns how many bytes it took (the rest is dropped)."""
+        if self.pty is None:
+            self.dropped += len(data)
+            return 0
         _append(self.tx, data)
         if self.on_io is not None:
             self.on_io(self.name, "tx", data)
@@ -264,6 +277,7 @@ class _Device:
                 raise
             n = 0
         self.dropped += len(data) - n  # a full buffer (nobody reading): the rest is lost, as on a UART
+        return n
 
 
 def _append(buf: bytearray, data: bytes) -> None:
@@ -419,6 +433,10 @@ class MockVessel:
         self._made_link_dir = False
         self.ports_file = Path(options.ports_file) if options.ports_file is not None else None
         self.link_dir = Path(options.link_dir) if options.link_dir is not None else None
+        #: the io log's time stamps: the monotonic clock every process shares (lockstep: virtual ns)
+        self.io_clock_ns: Callable[[], int] = time.monotonic_ns
+        #: simulated time when someone else keeps it (lockstep); None: ``speed`` × the wall time since start
+        self.virtual_now: Callable[[], float] | None = None
 
     # ---- set-up ------------------------------------------------------------------------------------------
 
@@ -450,8 +468,9 @@ class MockVessel:
 
     # ---- lifetime ----------------------------------------------------------------------------------------
 
-    def start(self) -> dict:
-        """Open the ptys (and links, ports file, log), start the clock and the thread; returns :meth:`paths`."""
+    def start(self, *, serve: bool = True) -> dict:
+        """Open the ptys (and links, ports file, log), start the clock and the thread; returns :meth:`paths`.
+        ``serve=False``: no thread and no wall clock; the caller serves the ptys (lockstep)."""
         with self._lock:
             if self._wall0 is not None:
                 return self.paths()
@@ -482,8 +501,9 @@ class MockVessel:
                             links={k: str(v) for k, v in self._links.items()})
                 for f in self.schedule.faults:
                     self._event("fault_scheduled", **f.describe())
-                self._thread = threading.Thread(target=self._run, name="mock vessel", daemon=True)
-                self._thread.start()
+                if serve:
+                    self._thread = threading.Thread(target=self._run, name="mock vessel", daemon=True)
+                    self._thread.start()
             except BaseException:
                 self.stop()
                 raise
@@ -527,7 +547,7 @@ class MockVessel:
                 self._io_log = None
 
     def _log_io(self, device: str, direction: str, data: bytes) -> None:
-        self._io_log.write(f"{time.monotonic_ns()} {device} {direction} {data.hex()}\n")
+        self._io_log.write(f"{self.io_clock_ns()} {device} {direction} {data.hex()}\n")
 
     def __enter__(self) -> MockVessel:
         self.start()
@@ -544,6 +564,8 @@ class MockVessel:
 
     def sim_time(self) -> float:
         """Simulated seconds since :meth:`start` (0 before)."""
+        if self.virtual_now is not None:
+            return self.virtual_now()
         if self._wall0 is None:
             return 0.0
         return self.speed * (time.monotonic() - self._wall0)
@@ -647,7 +669,7 @@ class MockVessel:
     def _write_ports_file(self) -> None:
         if self.ports_file is None:
             return
-        data = {**self.paths(), "pid": os.getpid(), "speed": self.speed}
+        data = {**self.paths(), "pid": os.getpid(), "speed": self.speed, "devices": list(self.devices)}
         tmp = self.ports_file.with_name(f".{self.ports_file.name}.{os.getpid()}.tmp")
         with open(tmp, "w", encoding="utf-8") as fh:
             json.dump(data, fh)
@@ -860,13 +882,17 @@ class MockVessel:
         last = math.floor(t * rate + 1e-9)
         if last - self._gps_next > 100:  # far behind (a stall): skip ahead rather than flood
             self._gps_next = last - 100
-        dev = self.devices["gps"]
         while self._gps_next <= last:
             te = self._gps_next / rate
             self._gps_next += 1
-            if dev.pty is None or self.schedule.active("gps_dropout", te):
-                continue
-            dev.write(self._mangle(self.gps.epoch(te), te))
+            self._emit_epoch(te)
+
+    def _emit_epoch(self, te: float) -> None:
+        """The GPS epoch at time ``te``: its sentences, with the faults active then."""
+        dev = self.devices["gps"]
+        if dev.pty is None or self.schedule.active("gps_dropout", te):
+            return
+        dev.write(self._mangle(self.gps.epoch(te), te))
 
     def _mangle(self, data: bytes, t: float) -> bytes:
         """The byte-level GPS faults active at epoch time ``t``, applied sentence by sentence."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -27,18 +28,51 @@ DEFAULT_LOG_DIR = Path("logs")
 
 
 class MockVessel:
-    """``python -m mock_devices`` in a child process, talked to through its ptys exactly as real ports."""
+    """``python -m mock_devices`` in a child process, talked to through its ptys exactly as real ports.
 
-    def __init__(self, profile: str, mission: str, speed: float, wiring: str | None, extra: list[str]) -> None:
+    ``lockstep``: the vessel keeps the virtual time of the run and the loop follows it over two pipes
+    (:mod:`asvops.runtime.lockstep`); :meth:`clock` is then the loop's clock."""
+
+    def __init__(self, profile: str, mission: str, speed: float, wiring: str | None, extra: list[str],
+                 lockstep: bool = True) -> None:
         self.dir = Path(tempfile.mkdtemp(prefix="asvops-mock-"))
         self.ports_file = self.dir / "ports.json"
         cmd = [sys.executable, "-m", "mock_devices", "--profile", profile, "--mission", mission,
-               "--ports-file", str(self.ports_file), "--speed", repr(speed), "--exit-with-parent", *extra]
+               "--ports-file", str(self.ports_file), "--speed", "max" if math.isinf(speed) else repr(speed),
+               "--exit-with-parent", *extra]
         if wiring:
             cmd += ["--wiring", wiring]
+        self._fds: tuple[int, int] | None = None
+        child: tuple[int, ...] = ()
+        if lockstep:
+            to_vessel_r, to_vessel_w = os.pipe()
+            to_loop_r, to_loop_w = os.pipe()
+            cmd += ["--lockstep-fds", f"{to_vessel_r},{to_loop_w}"]
+            child = (to_vessel_r, to_loop_w)
+            self._fds = (to_loop_r, to_vessel_w)
         self.log = open(self.dir / "mock.log", "wb")
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT,
-                                     start_new_session=True)
+        try:
+            self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT,
+                                         start_new_session=True, pass_fds=child)
+        finally:
+            for fd in child:
+                os.close(fd)
+
+    def clock(self, paths: dict):
+        """The lockstep clock over this vessel's pipes, its ports bound to ``paths`` (the ports file)."""
+        from asvops.runtime.lockstep import LockstepClock, MockLink
+
+        devices = list(paths.get("devices") or [])
+        index = {}
+        for i, name in enumerate(devices):
+            if name.startswith("roboteq"):
+                index[paths["roboteq"][int(name[7:])]] = i
+            else:
+                index[paths[name]] = i
+        clock = LockstepClock(MockLink(*self._fds, devices))
+        self._fds = None
+        clock.bind_paths(index)
+        return clock
 
     def ports(self, timeout: float = 30.0) -> dict:
         deadline = time.monotonic() + timeout
@@ -60,6 +94,9 @@ class MockVessel:
             return ""
 
     def close(self) -> None:
+        for fd in self._fds or ():
+            os.close(fd)
+        self._fds = None
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
@@ -115,7 +152,8 @@ def mission(
     mission_name: str = typer.Argument(..., metavar="MISSION", help="A mission file, or a shipped mission (mill-creek, paper-sim-move, tank-setpoint)."),
     profile: str | None = typer.Option(None, "--profile", help="Use this vessel profile instead of the mission's."),
     mock: bool = typer.Option(False, "--mock", help="Run on the built-in mock vessel behind virtual serial ports."),
-    speed: float = typer.Option(1.0, "--speed", help="Mock only: run the vessel and the loop this many times faster."),
+    speed: str = typer.Option("1", "--speed", metavar="K|max", help="Mock only: the pace, K times real time, or max: as fast as the CPU allows (lockstep)."),
+    clock: str = typer.Option("lockstep", "--clock", metavar="lockstep|wall", help="Mock only: lockstep (the vessel's virtual clock: deterministic at any pace and load) or wall (real threads and deadlines, K times faster)."),
     log_dir: Path = typer.Option(DEFAULT_LOG_DIR, "--log-dir", help="Folder for the MCAP recording."),
     no_dashboard: bool = typer.Option(False, "--no-dashboard", help="Plain periodic lines instead of the live dashboard."),
     yes: bool = typer.Option(False, "--yes", help="Do not ask for confirmation before starting on real hardware."),
@@ -127,10 +165,21 @@ def mission(
     """Run MISSION: pre-flight checks, then the control loop until the mission ends or it is stopped."""
     m = load_mission(mission_name)
     prof = load_profile(profile) if profile else m.profile()
-    if speed <= 0 or not math.isfinite(speed) or speed > 100:
-        raise typer.BadParameter(f"expected a speed in (0, 100], got {speed}", param_hint="--speed")
-    if speed != 1.0 and not mock:
+    if clock not in ("lockstep", "wall"):
+        raise typer.BadParameter(f"expected lockstep or wall, got {clock!r}", param_hint="--clock")
+    lockstep = mock and clock == "lockstep"
+    try:
+        pace = math.inf if speed.strip().lower() == "max" else float(speed)
+    except ValueError:
+        raise typer.BadParameter(f"expected a number or max, got {speed!r}", param_hint="--speed") from None
+    if not (pace > 0 and (math.isfinite(pace) or lockstep)) or (not lockstep and pace > 100):
+        raise typer.BadParameter(f"expected a speed in (0, 100] on the wall clock, a number > 0 or max in lockstep, "
+                                 f"got {speed}", param_hint="--speed")
+    if pace != 1.0 and not mock:
         raise typer.BadParameter("--speed only applies to the mock vessel (--mock)", param_hint="--speed")
+    if clock != "lockstep" and not mock:
+        raise typer.BadParameter("--clock only applies to the mock vessel (--mock): on hardware the clock is the "
+                                 "wall", param_hint="--clock")
     if wiring not in (None, "roboteq", "rabbit"):
         raise typer.BadParameter(f"expected roboteq or rabbit, got {wiring!r}", param_hint="--wiring")
     if method not in ("feasible", "paper"):
@@ -141,10 +190,13 @@ def mission(
     vessel = None
     try:
         if mock:
-            vessel = MockVessel(str(prof.source), str(m.source), speed, wiring, list(mock_arg))
-            ports = Ports.from_mock(vessel.ports())
+            vessel = MockVessel(str(prof.source), str(m.source), pace, wiring, list(mock_arg), lockstep=lockstep)
+            paths = vessel.ports()
+            ports = Ports.from_mock(paths)
+            virtual = vessel.clock(paths) if lockstep else None
         else:
             ports = Ports.from_profile(prof, wiring)
+            virtual = None
         # the recording is opened once the ports are known: a run refused before that leaves no file behind
         log_file = open_in_log_dir(log_dir, run_file_name(datetime.now(timezone.utc), m.name))
         log_path = Path(log_file.name)
@@ -170,7 +222,7 @@ def mission(
             return typer.confirm(question)
 
         run = MissionRun(RunConfig(mission=m, profile=prof, ports=ports, log_path=log_path, log_file=log_file,
-                                   mock=mock, speed=speed,
+                                   mock=mock, speed=pace, lockstep=virtual,
                                    method=method), on_progress=progress, on_status=status, confirm=confirm)
         previous = {}
         for sig, code, name in ((signal.SIGINT, EXIT_SIGINT, "SIGINT"), (signal.SIGTERM, EXIT_SIGTERM, "SIGTERM")):

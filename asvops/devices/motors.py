@@ -12,7 +12,8 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from asvops.devices.port import Tap, tapped_opener
+from asvops.clock import MONOTONIC, Clock
+from asvops.devices.port import Tap, open_url, tapped_opener
 from asvops.devices.rabbit import RabbitHub
 from asvops.devices.roboteq import AX3500, MotorBank, ThrusterWiring
 from asvops.devices.thrust_map import ThrustMap
@@ -106,12 +107,16 @@ def thrust_maps(thrusters: Sequence) -> tuple[ThrustMap, ...]:
 
 
 def open_motors(profile, kind: str, urls: Sequence[str], *, tap_for: Callable[[str], Tap | None] = lambda name: None,
-                time_scale: float = 1.0) -> Motors:
+                time_scale: float = 1.0, clock: Clock = MONOTONIC,
+                opener: Callable[..., object] = open_url, virtual_time: bool = False) -> Motors:
     """Open the profile's thrusters as wired by ``kind`` ("roboteq": one URL per AX3500; "rabbit": one URL).
 
-    ``time_scale`` > 1 (a mock vessel running K× faster) shortens the keep-alive so the controllers' 1 s
-    watchdog, which then lasts 1/K s of wall time, still never trips. ``tap_for(name)`` gives each port's
-    raw-byte tap for the recording.
+    ``time_scale`` > 1 (a mock vessel running K× faster on the wall clock) shortens the keep-alive so the
+    controllers' 1 s watchdog, which then lasts 1/K s of wall time, still never trips. ``tap_for(name)`` gives
+    each port's raw-byte tap for the recording. ``clock`` and ``opener`` are the drivers' clock and ports (a
+    lockstep mock's virtual ones). ``virtual_time``: on a virtual clock every timed wait costs the vessel a
+    step, so the drivers block until bytes come instead of polling every few milliseconds (an unprompted
+    AX3500 ``W`` is then seen at the next keep-alive, at most 0.25 s later).
     """
     maps = thrust_maps(profile.thrusters)
     if kind == "roboteq":
@@ -124,8 +129,9 @@ def open_motors(profile, kind: str, urls: Sequence[str], *, tap_for: Callable[[s
                 name = f"roboteq{i}"
                 settings = {} if port is None else dict(baudrate=port.baudrate, bytesize=port.bytesize,
                                                         parity=port.parity, stopbits=port.stopbits)
+                timing = (dict(poll_interval=0.05, idle_poll=0.25) if virtual_time else {})
                 ctl = AX3500(url, name=name, keepalive_period=min(0.25, 0.25 / time_scale),
-                             opener=tapped_opener(tap_for(name)), **settings)
+                             opener=tapped_opener(tap_for(name), opener), clock=clock, **timing, **settings)
                 controllers.append(ctl)
                 ctl.enter_serial_mode()
             bank = MotorBank(controllers, wiring, maps)
@@ -141,7 +147,8 @@ def open_motors(profile, kind: str, urls: Sequence[str], *, tap_for: Callable[[s
         port = profile.devices.rabbit
         settings = {} if port is None else dict(baudrate=port.baudrate, bytesize=port.bytesize, parity=port.parity,
                                                 stopbits=port.stopbits)
-        hub = RabbitHub(urls[0], len(profile.thrusters), name="rabbit", opener=tapped_opener(tap_for("rabbit")),
-                        **settings)
+        hub = RabbitHub(urls[0], len(profile.thrusters), name="rabbit",
+                        opener=tapped_opener(tap_for("rabbit"), opener), clock=clock,
+                        **(dict(read_timeout=None) if virtual_time else {}), **settings)
         return HubMotors(hub, maps)
     raise DeviceError(f"unknown motor wiring {kind!r}; expected roboteq or rabbit")

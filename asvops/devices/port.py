@@ -5,7 +5,8 @@
 device, the port and the settings.
 
 :class:`NmeaPortReader` is the part the GPS and compass drivers share: one reader thread per port that
-timestamps every chunk on arrival with an injectable clock (``time.monotonic`` by default), feeds an
+timestamps every chunk on arrival with an injectable clock (:data:`asvops.clock.MONOTONIC` by default, or a
+plain function of time), feeds an
 :class:`~asvops.devices.nmea.NmeaReader`, keeps the latest value of each message class with its arrival time,
 and hands every accepted sentence (and every command written) to an optional callback and a bounded queue.
 Neither ever blocks the reader: the callback runs in the reader thread (keep it quick; its exceptions are
@@ -13,8 +14,7 @@ logged and counted), and a full queue drops its oldest item (counted in ``droppe
 
 A port that fails (``SerialException``/``OSError`` on read, e.g. an unplugged USB adapter or a closed pty)
 does not end the thread: the error is recorded, the device is marked disconnected, and opening the same URL is
-retried every ``reconnect_interval`` seconds (real time, not the injected clock), so a port that comes back
-is used again. The partial line and epoch in progress are discarded on every (re)open.
+retried every ``reconnect_interval`` seconds of the clock, so a port that comes back is used again. The partial line and epoch in progress are discarded on every (re)open.
 """
 
 from __future__ import annotations
@@ -23,12 +23,12 @@ import logging
 import queue
 import termios
 import threading
-import time
 from dataclasses import dataclass, replace
 from typing import Callable, Generic, TypeVar
 
 import serial
 
+from asvops.clock import MONOTONIC, Clock
 from asvops.devices.nmea import DEFAULT_MAX_LENGTH, Fix, Heading, NmeaReader, Sentence
 from asvops.errors import DeviceError
 
@@ -84,15 +84,17 @@ def open_port(
     timeout: float | None = 0.1,
     write_timeout: float | None = 1.0,
     device: str = "serial device",
+    opener: Callable[..., serial.SerialBase] = serial.serial_for_url,
 ) -> serial.SerialBase:
-    """Open ``url`` with ``settings``; raises DeviceError (naming ``device``, the URL and the settings) on any
-    failure, including settings the port does not accept."""
+    """Open ``url`` with ``settings`` (through ``opener``, ``serial_for_url`` by default); raises DeviceError
+    (naming ``device``, the URL and the settings) on any failure, including settings the port does not
+    accept."""
     where = f"{device} on {url!r} ({settings})"
     parity = _PARITIES.get(str(settings.parity).upper())
     if parity is None:
         raise DeviceError(f"{where}: parity must be one of {', '.join(_PARITIES)}, not {settings.parity!r}")
     try:
-        return serial.serial_for_url(
+        return opener(
             url,
             baudrate=settings.baudrate,
             bytesize=settings.bytesize,
@@ -204,31 +206,35 @@ class NmeaPortReader:
         name: str | None = None,
         require_checksum: bool = True,
         max_length: int = DEFAULT_MAX_LENGTH,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock | Callable[[], float] = MONOTONIC,
         queue_size: int = 1024,
         on_receive: Callable[[Received | Sent], object] | None = None,
         reconnect_interval: float = 1.0,
-        read_timeout: float = 0.05,
+        read_timeout: float | None = 0.05,
         fail_fast: bool = True,
         prompts: bytes = b"",
         tap: Tap | None = None,
+        opener: Callable[..., serial.SerialBase] = serial.serial_for_url,
     ) -> None:
         self.url = url
         self.tap = tap
         self.settings = SerialSettings(baudrate, bytesize, parity, stopbits)
         self.name = name or self.kind
-        self.clock = clock
+        # a Clock times and paces everything; a bare function of time (tests) only stamps arrivals
+        self._sched: Clock = clock if hasattr(clock, "condition") else MONOTONIC
+        self.clock: Callable[[], float] = clock.now if hasattr(clock, "condition") else clock
+        self.opener = opener
         self.reconnect_interval = float(reconnect_interval)
-        self.read_timeout = float(read_timeout)
+        self.read_timeout = None if read_timeout is None else float(read_timeout)  # None: close() cancels
         self.fail_fast = fail_fast
         self.on_receive = on_receive
         self.queue: queue.Queue[Received | Sent] | None = queue.Queue(queue_size) if queue_size > 0 else None
         self._reader = NmeaReader(require_checksum=require_checksum, max_length=max_length, prompts=prompts)
-        self._lock = threading.RLock()
-        self._changed = threading.Condition(self._lock)  # notified after every chunk that was read
+        self._changed = self._sched.condition()  # notified after every chunk that was read
+        self._lock = self._changed
         self._write_lock = threading.Lock()
         self._publish_lock = threading.Lock()
-        self._stop = threading.Event()
+        self._stop = self._sched.event()
         self._thread: threading.Thread | None = None
         self._port: serial.SerialBase | None = None
         self._latest: dict[type, tuple[object, float]] = {}
@@ -253,8 +259,7 @@ class NmeaPortReader:
         self._stop.clear()
         if self.fail_fast:
             self._open()
-        self._thread = threading.Thread(target=self._run, name=f"{self.name} reader", daemon=True)
-        self._thread.start()
+        self._thread = self._sched.start_thread(self._run, f"{self.name} reader")
 
     def close(self, timeout: float = 2.0) -> None:
         """Stop the reader thread and close the port. Safe to call twice."""
@@ -267,7 +272,7 @@ class NmeaPortReader:
                 pass
         thread, self._thread = self._thread, None
         if thread is not None and thread is not threading.current_thread():
-            thread.join(timeout)
+            self._sched.join(thread, timeout)
             if thread.is_alive():
                 log.warning("%s: reader thread did not stop within %.1f s", self.name, timeout)
         self._close_port()
@@ -300,15 +305,10 @@ class NmeaPortReader:
         return Sample(value, t, self.clock() - t)  # type: ignore[arg-type]
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float) -> bool:
-        """Wait (real time) until ``predicate()`` holds, re-checking after every chunk read; True if it did."""
-        deadline = time.monotonic() + timeout
+        """Wait (clock seconds) until ``predicate()`` holds, re-checking after every chunk read; True if it
+        did."""
         with self._changed:
-            while not predicate():
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._changed.wait(min(left, 0.05))
-            return True
+            return bool(self._changed.wait_for(predicate, timeout))
 
     # -- writing --------------------------------------------------------------------------------------------
     def write(self, data: bytes) -> None:
@@ -335,7 +335,7 @@ class NmeaPortReader:
 
     # -- the reader thread ----------------------------------------------------------------------------------
     def _open(self) -> None:
-        port = open_port(self.url, self.settings, timeout=self.read_timeout, device=self.name)
+        port = open_port(self.url, self.settings, timeout=self.read_timeout, device=self.name, opener=self.opener)
         if self.tap is not None:
             port = TappedPort(port, self.tap)
         with self._lock:

@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
-import time
 from collections import OrderedDict, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -29,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import serial
 
+from asvops.clock import MONOTONIC, Clock
 from asvops.devices.nmea import checksum, frame
 from asvops.devices.thrust_map import PERMILLE_FULL_SCALE, ThrustMap
 from asvops.devices.port import open_url
@@ -171,18 +170,19 @@ class RabbitHub:
     def __init__(self, url: str, n_thrusters: int, *, name: str | None = None, baudrate: int = 115200,
                  bytesize: int = serial.EIGHTBITS, parity: str = serial.PARITY_NONE,
                  stopbits: float = serial.STOPBITS_ONE, ack_timeout: float = 0.25, write_timeout: float = 0.01,
-                 read_timeout: float = 0.02, first_seq: int = 0,
-                 opener: Callable[..., serial.SerialBase] | None = None) -> None:
+                 read_timeout: float | None = 0.02, first_seq: int = 0,
+                 opener: Callable[..., serial.SerialBase] | None = None, clock: Clock = MONOTONIC) -> None:
         if n_thrusters < 1:
             raise InputError(f"n_thrusters: expected >= 1, got {n_thrusters!r}")
         self.url = url
         self.name = name or url
         self.n = int(n_thrusters)
         self.ack_timeout = float(ack_timeout)
+        self.clock = clock
         self.serial = (opener or _open)(url, baudrate=baudrate, bytesize=bytesize, parity=parity,
                                         stopbits=stopbits, xonxoff=False, rtscts=False, dsrdtr=False,
                                         timeout=read_timeout, write_timeout=write_timeout)
-        self._lock = threading.Condition()
+        self._lock = clock.condition()
         if not 0 <= first_seq < SEQ_MODULO:
             raise InputError(f"first_seq: expected 0..{SEQ_MODULO - 1}, got {first_seq!r}")
         self._seq = int(first_seq)
@@ -198,8 +198,7 @@ class RabbitHub:
         self._status_time: float | None = None
         self._closing = False
         self._buf = bytearray()
-        self._thread = threading.Thread(target=self._read_loop, name=f"hub-{self.name}", daemon=True)
-        self._thread.start()
+        self._thread = clock.start_thread(self._read_loop, f"hub-{self.name}")
 
     # ---- the loop's side ---------------------------------------------------------------------------------
 
@@ -215,8 +214,8 @@ class RabbitHub:
             seq = self._seq
             self._seq = (seq + 1) % SEQ_MODULO
             data = command_frame(seq, values)
-            self._expire(time.monotonic())
-            self._pending[seq] = time.monotonic()
+            self._expire(self.clock.now())
+            self._pending[seq] = self.clock.now()
             self._pending.move_to_end(seq)
             self._counts["sent"] += 1
         try:
@@ -252,7 +251,7 @@ class RabbitHub:
 
     @property
     def status(self) -> HubStatus:
-        now = time.monotonic()
+        now = self.clock.now()
         with self._lock:
             self._expire(now)
             return HubStatus(port=self.name, last_error=self._last_error, last_acked_seq=self._last_acked,
@@ -275,7 +274,7 @@ class RabbitHub:
     # ---- the reader thread -------------------------------------------------------------------------------
 
     def _note(self, kind: str, seq: int | None, detail: str) -> None:
-        self._events.append(HubEvent(time.monotonic(), kind, seq, detail))
+        self._events.append(HubEvent(self.clock.now(), kind, seq, detail))
         (log.warning if kind in ("err", "wdt", "faults", "write_failed") else log.debug)("%s: %s", self.name, detail)
 
     def _expire(self, now: float) -> None:
@@ -301,9 +300,9 @@ class RabbitHub:
                     self._responding = False
                     self._last_error = f"read failed: {e}"
                 self._note("read_failed", None, f"read failed: {e}")
-                time.sleep(0.1)
+                self.clock.sleep(0.1)
                 continue
-            now = time.monotonic()
+            now = self.clock.now()
             for line in self._lines(data):
                 self.handle_line(line, now)
             with self._lock:
@@ -384,7 +383,7 @@ class RabbitHub:
             self.serial.cancel_read()
         except (AttributeError, NotImplementedError, serial.SerialException, OSError):
             pass
-        self._thread.join(timeout=1.0)
+        self.clock.join(self._thread, 1.0)
         try:
             self.serial.close()
         except (serial.SerialException, OSError):

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import serial
 
+from asvops.clock import MONOTONIC, Clock
 from asvops.devices.thrust_map import AX3500_FULL_SCALE, ThrustMap
 from asvops.devices.port import open_url
 from asvops.errors import DeviceError, InputError, ShapeError
@@ -214,7 +214,8 @@ class AX3500:
                  bytesize: int = serial.SEVENBITS, parity: str = serial.PARITY_EVEN,
                  stopbits: float = serial.STOPBITS_ONE, reply_timeout: float = 0.05, retries: int = 2,
                  keepalive_period: float = 0.25, retry_backoff: float = 0.1, poll_interval: float = 0.002,
-                 telemetry_period: float | None = None, opener: Callable[..., serial.SerialBase] | None = None) -> None:
+                 telemetry_period: float | None = None, opener: Callable[..., serial.SerialBase] | None = None,
+                 clock: Clock = MONOTONIC, idle_poll: float = 0.02) -> None:
         if not 0.0 < keepalive_period < 1.0:
             raise InputError(f"keepalive_period: expected a period in (0, 1) s (the watchdog is 1 s), got "
                              f"{keepalive_period!r}")
@@ -227,11 +228,13 @@ class AX3500:
         self.keepalive_period = float(keepalive_period)
         self.retry_backoff = float(retry_backoff)
         self.telemetry_period = telemetry_period
+        self.clock = clock
+        self.idle_poll = float(idle_poll)
         self.serial = (opener or _open)(url, baudrate=baudrate, bytesize=bytesize, parity=parity,
                                         stopbits=stopbits, xonxoff=False, rtscts=False, dsrdtr=False,
                                         timeout=poll_interval, write_timeout=max(0.1, reply_timeout))
         self._io = threading.RLock()
-        self._cond = threading.Condition()
+        self._cond = clock.condition()
         self._channels = {ch: _Channel() for ch in CHANNELS}
         self._events: deque[ControllerEvent] = deque(maxlen=256)
         self._thread: threading.Thread | None = None
@@ -283,7 +286,7 @@ class AX3500:
         return out
 
     def _event(self, kind: str, detail: str) -> None:
-        self._events.append(ControllerEvent(time.monotonic(), kind, detail))
+        self._events.append(ControllerEvent(self.clock.now(), kind, detail))
         if kind in ("failed", "not_responding", "reset"):
             log.warning("%s: %s: %s", self.name, kind, detail)
         else:
@@ -334,12 +337,12 @@ class AX3500:
         except (serial.SerialException, OSError) as e:
             raise DeviceError(f"{self.name}: write failed: {e}") from None
         buf = bytearray()
-        deadline = time.monotonic() + self.reply_timeout
+        deadline = self.clock.now() + self.reply_timeout
         while True:
             r = parse_reply(sent, bytes(buf), n_values)
             if r.status != INCOMPLETE:
                 break
-            if time.monotonic() >= deadline:
+            if self.clock.now() >= deadline:
                 # the answer may have been waiting while this thread was not scheduled (a busy machine, another
                 # thread holding the interpreter): look once more before calling the controller silent
                 buf += self._read_available()
@@ -358,16 +361,16 @@ class AX3500:
     def _settle(self) -> None:
         """After a garbled answer: discard bytes until the line is quiet for a few character times (so the
         rest of that answer is not taken for the answer to the resend)."""
-        quiet, cap = 0.004, time.monotonic() + self.reply_timeout
-        last = time.monotonic()
+        quiet, cap = 0.004, self.clock.now() + self.reply_timeout
+        last = self.clock.now()
         while True:
-            now = time.monotonic()
+            now = self.clock.now()
             if now - last >= quiet or now >= cap:
                 return
             if self._read_available():
-                last = time.monotonic()
+                last = self.clock.now()
             else:
-                time.sleep(0.001)
+                self.clock.sleep(0.001)
 
     def _transact(self, sent: bytes, n_values: int = 0) -> Reply:
         """Send with retries; returns the final reply (status ok, or the last failure)."""
@@ -378,7 +381,7 @@ class AX3500:
             if r.status == OK:
                 with self._cond:
                     self._counts["acks"] += 1
-                    self._last_ack = time.monotonic()
+                    self._last_ack = self.clock.now()
                 self._set_responding(True, "answered")
                 return r
             if not r.noise_only or r.status != INCOMPLETE:
@@ -415,8 +418,8 @@ class AX3500:
                 except (serial.SerialException, OSError) as e:
                     raise DeviceError(f"{self.name}: write failed: {e}") from None
                 seen = bytearray()
-                deadline = time.monotonic() + ok_timeout
-                while b"OK" not in seen and time.monotonic() < deadline:
+                deadline = self.clock.now() + ok_timeout
+                while b"OK" not in seen and self.clock.now() < deadline:
                     try:
                         seen += self.serial.read(max(1, self.serial.in_waiting))
                     except (serial.SerialException, OSError) as e:
@@ -441,7 +444,7 @@ class AX3500:
             raise DeviceError(f"{self.name}: {cmd!r} not acknowledged: {self._last_error}")
         with self._cond:
             c = self._channels[channel]
-            c.applied, c.acked_at, c.failed = (int(value), reverse), time.monotonic(), False
+            c.applied, c.acked_at, c.failed = (int(value), reverse), self.clock.now(), False
             c.reverse_default = reverse
 
     def query(self, what: str) -> tuple[int, int]:
@@ -467,7 +470,7 @@ class AX3500:
 
     def telemetry(self) -> Telemetry:
         p, a, e = self.power(), self.amps(), self.volts()
-        t = Telemetry(time.monotonic(), p, a, e[0], e[1])
+        t = Telemetry(self.clock.now(), p, a, e[0], e[1])
         with self._cond:
             self._telemetry = t
         return t
@@ -483,8 +486,7 @@ class AX3500:
                 if c.target is None:
                     c.target = (0, c.reverse_default)
                 c.due = 0.0
-        self._thread = threading.Thread(target=self._run, name=f"ax3500-{self.name}", daemon=True)
-        self._thread.start()
+        self._thread = self.clock.start_thread(self._run, f"ax3500-{self.name}")
 
     def set(self, channel: str, value: int, *, reverse: bool = False) -> None:
         """Latest command for ``channel`` (non-blocking; the writer sends it). Values are clamped to 0..127."""
@@ -521,7 +523,7 @@ class AX3500:
         """Non-blocking half of :meth:`stop_all` (writer running): zero targets, send at once. Returns the
         request time for :meth:`wait_stopped`."""
         with self._cond:
-            t = time.monotonic()
+            t = self.clock.now()
             for c in self._channels.values():
                 c.target = (0, c.reverse_default)
                 c.due = c.hold_until = 0.0
@@ -539,17 +541,17 @@ class AX3500:
             with self._cond:
                 if self._closing:
                     return
-                now = time.monotonic()
+                now = self.clock.now()
                 work = [(ch, c.target) for ch, c in self._channels.items()
                         if c.target is not None and now >= c.due]
                 if not work:
                     nxt = min((c.due for c in self._channels.values() if c.target is not None), default=now + 0.05)
-                    self._cond.wait(timeout=min(max(nxt - now, 0.0), 0.02))
+                    self._cond.wait(timeout=min(max(nxt - now, 0.0), self.idle_poll))
             try:
                 if not work:
                     self.poll()
-                    if self.telemetry_period and time.monotonic() >= self._next_telemetry:
-                        self._next_telemetry = time.monotonic() + self.telemetry_period
+                    if self.telemetry_period and self.clock.now() >= self._next_telemetry:
+                        self._next_telemetry = self.clock.now() + self.telemetry_period
                         try:
                             self.telemetry()
                         except DeviceError:
@@ -565,11 +567,11 @@ class AX3500:
                 self._set_responding(False, str(e))
                 with self._cond:
                     for c in self._channels.values():
-                        c.due = c.hold_until = time.monotonic() + self.retry_backoff
+                        c.due = c.hold_until = self.clock.now() + self.retry_backoff
                     self._cond.wait(timeout=self.retry_backoff)
 
     def _after_send(self, ch: str, sent: tuple[int, bool], ok: bool) -> None:
-        now = time.monotonic()
+        now = self.clock.now()
         with self._cond:
             c = self._channels[ch]
             c.failed = not ok
@@ -593,7 +595,7 @@ class AX3500:
             self._closing = True
             self._cond.notify_all()
         if self._thread is not None:
-            self._thread.join(timeout=1.0)
+            self.clock.join(self._thread, 1.0)
             self._thread = None
         with self._io:
             try:
@@ -712,9 +714,10 @@ class MotorBank:
         running = [ctl for ctl in self.controllers if ctl.running]
         since = {id(ctl): ctl.request_stop() for ctl in running}
         ok = all([ctl.stop_all(wait) for ctl in self.controllers if not ctl.running])
-        deadline = time.monotonic() + wait
+        clock = self.controllers[0].clock if self.controllers else MONOTONIC
+        deadline = clock.now() + wait
         for ctl in running:
-            ok = ctl.wait_stopped(since[id(ctl)], max(0.0, deadline - time.monotonic())) and ok
+            ok = ctl.wait_stopped(since[id(ctl)], max(0.0, deadline - clock.now())) and ok
         return ok
 
     def close(self) -> None:

@@ -32,6 +32,7 @@ from typing import Callable
 import numpy as np
 
 from asvops import __version__
+from asvops.clock import WallClock
 from asvops.core.model import wrap_angle
 from asvops.core.thrusters import positively_spans, tau_bar_net
 from asvops.devices.compass import CompassDriver
@@ -44,7 +45,8 @@ from asvops.errors import AsvopsError, DeviceError
 from asvops.geo import LocalFrame, geodesic_distance_m
 from asvops.profiles import Mission, Profile
 from asvops.runtime import records
-from asvops.runtime.clock import LoopClock, PhaseAligner
+from asvops.runtime.clock import PhaseAligner
+from asvops.runtime.lockstep import LockstepClock
 from asvops.runtime.config import make_allocator, plan_mission, reduced_tau_max, remaining_mission, step_params
 from asvops.runtime.intake import LineWatch, heading_fix, position_fix
 from asvops.runtime.step import Inputs, StepOutput, initial_step_state, step
@@ -102,7 +104,8 @@ class RunConfig:
     log_path: Path
     log_file: object | None = None  # an already opened file for the recording (see open_in_log_dir)
     mock: bool = False
-    speed: float = 1.0  # mock only: the vessel and the loop run K× faster on one scaled clock
+    speed: float = 1.0  # mock only: the pace, K× wall time (math.inf: as fast as the CPU allows, lockstep only)
+    lockstep: LockstepClock | None = None  # mock only: the vessel's virtual clock; None: the wall clock, K× faster
     method: str = "feasible"
     preflight_timeout_s: float = 20.0  # clock seconds for the GPS and compass checks
     recorder_factory: Callable[..., object] | None = None  # None: the MCAP recorder
@@ -166,9 +169,14 @@ class MissionRun:
         self.on_status = on_status
         self.confirm = confirm
         self.status_period_s = status_period_s
-        self.clock = LoopClock(config.speed)
-        self._stop = threading.Event()
-        self._wake = threading.Event()  # set by a stop request and by every new GPS fix
+        ls = config.lockstep
+        # the loop's clock; the drivers get the same virtual clock in lockstep, else the monotonic clock itself
+        # (their timeouts are wall seconds; only the loop's schedule and the time stamps are K× faster)
+        self.clock = ls if ls is not None else WallClock(config.speed)
+        self._k = 1.0 if ls is not None else config.speed  # clock seconds per wall second, on the wall clock
+        self._last_status_wall = -math.inf
+        self._stop = self.clock.event()
+        self._wake = self.clock.event()  # set by a stop request and by every new GPS fix
         self._stop_reason: tuple[str, int] | None = None
         self.gps: GpsDriver | None = None
         self.compass: CompassDriver | None = None
@@ -232,7 +240,8 @@ class MissionRun:
         metadata = {"asvops_version": __version__, "mission": cfg.mission.name, "profile": cfg.profile.name,
                     "origin": "first_fix" if o.first_fix else f"{o.lat!r},{o.lon!r}",
                     "start_time": start_utc.isoformat(), "mode": "mock" if cfg.mock else "hardware",
-                    "speed": repr(cfg.speed), "wiring": cfg.ports.wiring, "rate_hz": repr(cfg.profile.rate_hz)}
+                    "speed": "max" if math.isinf(cfg.speed) else repr(cfg.speed),
+                    "clock": "lockstep" if cfg.lockstep is not None else "wall", "wiring": cfg.ports.wiring, "rate_hz": repr(cfg.profile.rate_hz)}
         self.recorder = factory(cfg.log_file if cfg.log_file is not None else cfg.log_path, metadata=metadata,
                                 attachments=attachments)
         self.status.recording = str(cfg.log_path)
@@ -240,6 +249,8 @@ class MissionRun:
         # recorder's encoding would then hold up the motor writers and the loop by up to that much
         switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+        if cfg.lockstep is not None:
+            cfg.lockstep.attach()
         try:
             try:
                 reference_args = self._preflight()
@@ -258,6 +269,8 @@ class MissionRun:
             raise
         finally:
             self._close_devices()
+            if cfg.lockstep is not None:
+                cfg.lockstep.detach()
             sys.setswitchinterval(switch_interval)
 
     def _preflight(self):
@@ -270,21 +283,27 @@ class MissionRun:
         self._allocator = make_allocator(prof)
         self._allocator.solve(np.zeros(3))
 
+        ls = cfg.lockstep
+        # lockstep: the readers block until the vessel delivers bytes (close() wakes them), on its clock
+        reading = (dict(clock=ls, opener=ls.opener, read_timeout=None) if ls is not None
+                   else dict(clock=self.clock.now))
         self.gps = GpsDriver(cfg.ports.gps, baudrate=dev.gps.baudrate, bytesize=dev.gps.bytesize,
                              parity=dev.gps.parity, stopbits=dev.gps.stopbits, name="gps",
-                             require_checksum=dev.gps_require_checksum, clock=self.clock.now,
-                             queue_size=4096, tap=self._tap("gps"), reconnect_interval=0.5,
-                             on_receive=self._on_gps)
+                             require_checksum=dev.gps_require_checksum, queue_size=4096, tap=self._tap("gps"),
+                             reconnect_interval=0.5, on_receive=self._on_gps, **reading)
         self.compass = CompassDriver(cfg.ports.compass, baudrate=dev.compass.baudrate, bytesize=dev.compass.bytesize,
                                      parity=dev.compass.parity, stopbits=dev.compass.stopbits, name="compass",
-                                     clock=self.clock.now, queue_size=4096, tap=self._tap("compass"),
-                                     reconnect_interval=0.5)
+                                     queue_size=4096, tap=self._tap("compass"), reconnect_interval=0.5, **reading)
         self.gps.start()
         self.compass.start()
         progress("ports", f"GPS {cfg.ports.gps}, compass {cfg.ports.compass}", True)
-        self.motors = open_motors(prof, cfg.ports.wiring, cfg.ports.motors, tap_for=self._tap,
-                                  time_scale=cfg.speed)
-        if not self.motors.stop_all(wait=1.0):  # wall seconds: nothing moves yet, a busy host may be slow
+        if ls is not None:
+            self.motors = open_motors(prof, cfg.ports.wiring, cfg.ports.motors, tap_for=self._tap, clock=ls,
+                                      opener=ls.opener, virtual_time=True)
+        else:
+            self.motors = open_motors(prof, cfg.ports.wiring, cfg.ports.motors, tap_for=self._tap,
+                                      time_scale=cfg.speed)
+        if not self.motors.stop_all(wait=1.0):  # the drivers' seconds: nothing moves yet, a busy host may be slow
             raise DeviceError(f"the motor controllers ({cfg.ports.wiring}: {', '.join(cfg.ports.motors)}) did not "
                               "acknowledge a zero command")
         progress("motors", f"{cfg.ports.wiring}: {len(cfg.ports.motors)} port(s) echo and acknowledge", True)
@@ -304,7 +323,7 @@ class MissionRun:
             recent = [g for g in good if g[0] >= self.clock.now() - window]
             if len(recent) >= 3 and self.clock.now() - t0 >= window:
                 break
-            self._stop.wait(self.clock.wall(0.05))
+            self._stop.wait(0.05)
         recent = [g for g in good if g[0] >= self.clock.now() - window]
         if self._stop.is_set():
             return None
@@ -318,10 +337,12 @@ class MissionRun:
         progress("gps", f"{rate:.1f} fixes/s, quality {last.quality}, {last.satellites} satellites, HDOP {last.hdop}", True)
 
         # the compass: fresh
+        self.clock.settle()
         sample = self.compass.latest()
         deadline = self.clock.now() + max(2.0, 3.0 / dev.compass_rate_hz)
         while (sample is None or sample.age > req.max_heading_age_s) and self.clock.now() < deadline:
-            self._stop.wait(self.clock.wall(0.05))
+            self._stop.wait(0.05)
+            self.clock.settle()
             sample = self.compass.latest()
         if sample is None or sample.age > req.max_heading_age_s:
             raise DeviceError(f"compass on {cfg.ports.compass}: no heading newer than {req.max_heading_age_s:g} s")
@@ -362,6 +383,7 @@ class MissionRun:
         return reference, start
 
     def _drain(self, device) -> list[Received]:
+        self.clock.settle()  # lockstep: whatever arrived by now has been read and queued
         out = []
         q = device.queue
         while True:
@@ -449,7 +471,7 @@ class MissionRun:
                 fault_since = tick if fault_since is None else fault_since
                 names = ", ".join(prof.thrusters[i].name for i in failing)
                 text = f"motor controller fault: thrusters {names} not answering"
-                if tick - fault_since < max(MOTOR_FAULT_GRACE_S, MOTOR_FAULT_GRACE_WALL_S * cfg.speed):
+                if tick - fault_since < max(MOTOR_FAULT_GRACE_S, MOTOR_FAULT_GRACE_WALL_S * self._k):
                     hold = text
                 else:
                     fault_since = None
@@ -473,6 +495,11 @@ class MissionRun:
                 stall_text = f"the loop stalled for {jitter:.1f} s"
             if tick < stalled_until:
                 hold = f"{stall_text}: inputs not trusted for {prof.safety.max_position_age_s:g} s"
+            if cfg.lockstep is not None and cfg.lockstep.error is not None:
+                exit_code, reason = EXIT_ABORTED, f"lockstep with the mock vessel lost: {cfg.lockstep.error}"
+                self.motors.stop_all(wait=0.0)
+                self._event("error", f"abort: {reason}", tick)
+                break
             if self.recorder is not None and getattr(self.recorder, "failed", False):
                 exit_code, reason = EXIT_ABORTED, f"recording failed: {self.recorder.error}"
                 self.motors.stop_all(wait=0.0)
@@ -522,9 +549,9 @@ class MissionRun:
             if shift is not None:
                 anchor += shift
                 if abs(shift) > period / 8:  # the small moves that follow arrival jitter are not news
-                    self._event("info", f"tick phase moved {shift / cfg.speed * 1e3:+.1f} ms to follow the GPS "
+                    self._event("info", f"tick phase moved {shift / self._k * 1e3:+.1f} ms to follow the GPS "
                                 "fix arrivals", tick)
-            if done - last_status >= self.status_period_s * cfg.speed:
+            if done - last_status >= self.status_period_s * self._k and self._status_due():
                 last_status = done
                 self._update_status(out, last_fix_info, jitter, step_s, missed, faults)
                 self.on_status(self.status)
@@ -582,11 +609,24 @@ class MissionRun:
         while True:
             left = tick - self.clock.now()
             if self._stop.is_set() or left <= 0:
-                return self._stop.is_set()
-            if self._wake.wait(self.clock.wall(left)):
+                break
+            if self._wake.wait(left):
                 self._wake.clear()
                 if not self._stop.is_set() and self.clock.now() >= tick - early:
-                    return False
+                    break
+        self.clock.settle()  # lockstep: everything due by now is handled before the tick reads its inputs
+        return self._stop.is_set()
+
+    def _status_due(self) -> bool:
+        """In lockstep at any pace the dashboard still changes at most a few times a wall second: it is for a
+        person (nothing recorded depends on it)."""
+        if self.config.lockstep is None:
+            return True
+        wall = time.monotonic()
+        if wall - self._last_status_wall < self.status_period_s:
+            return False
+        self._last_status_wall = wall
+        return True
 
     def _on_gps(self, item) -> None:
         if isinstance(item, Received) and isinstance(item.message, NmeaFix) and not item.message.repeat:
@@ -626,7 +666,7 @@ class MissionRun:
             s.alloc_us = out.allocation.solve_time_s * 1e6
         s.tau = tuple(out.tau.tolist())
         s.gps = gps_info
-        s.jitter_ms = jitter / self.config.speed * 1e3
+        s.jitter_ms = jitter / self._k * 1e3
         s.step_us = step_s * 1e6
         s.missed = missed
         s.faults = list(faults[-5:])
@@ -640,7 +680,7 @@ class MissionRun:
         motors = self.motors
         if motors is not None:
             try:
-                acked = motors.stop_all(wait=max(0.2, 1.0 / self.config.speed))
+                acked = motors.stop_all(wait=max(0.2, 1.0 / self._k))
                 t = self.clock.now()
                 zero = np.zeros(motors.n)
                 self._write(records.COMMAND, t, records.motor_command(t, zero, np.zeros(motors.n, dtype=int),
