@@ -12,6 +12,7 @@ one ``error:`` line on stderr and exit 2.
 from __future__ import annotations
 
 import argparse
+import datetime as _dt
 import json
 import logging
 import math
@@ -56,6 +57,14 @@ def _non_negative(text: str) -> float:
     return v
 
 
+def _utc(text: str) -> _dt.datetime:
+    try:
+        t = _dt.datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an ISO time like 2026-06-01T12:00:00Z, got {text!r}") from None
+    return t.replace(tzinfo=_dt.timezone.utc) if t.tzinfo is None else t.astimezone(_dt.timezone.utc)
+
+
 def _speed(text: str) -> float:
     return math.inf if text.strip().lower() == "max" else _positive(text)
 
@@ -97,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--compass-sentence", choices=("HDM", "HDT"),
                    help="default: HDM for a magnetic compass_reference, else HDT")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--utc0", type=_utc, metavar="ISO", help="the GPS's UTC time at t = 0, e.g. 2026-06-01T12:00:00Z "
+                   "(default: now); with the same seed and options a lockstep run is then byte for byte the same")
     r = p.add_argument_group("serving")
     r.add_argument("--speed", type=_speed, default=1.0, metavar="K",
                    help="run K× faster than real time (plant, sensor rates and watchdogs alike); with "
@@ -140,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
             current_ned=args.current, wind_ned=args.wind, gps_noise_m=args.gps_noise, gps_noise_tau_s=args.gps_noise_tau,
             compass_noise_deg=args.compass_noise, gps_rate_hz=args.gps_rate, compass_rate_hz=args.compass_rate,
             gps_sentences=sentences, compass_sentence=args.compass_sentence, seed=args.seed, origin=args.origin,
-            declination_deg=args.declination, start=args.start, faults=tuple(faults),
+            declination_deg=args.declination, start=args.start, faults=tuple(faults), utc0=args.utc0,
             ports_file=args.ports_file, link_dir=args.link_dir, log_path=args.log, io_log_path=args.io_log)
         vessel = MockVessel(args.profile, args.mission, options)
     except (AsvopsError, OSError) as e:

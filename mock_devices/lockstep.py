@@ -16,7 +16,8 @@ its events in time order until ``T``:
   it arrives, then ``+``);
 - bytes reaching the loop: output is delivered to the pty when its last character is through, a line at a
   time (an answer to a command as one piece, echo and acknowledgement together). At the first such delivery
-  the vessel stops and answers ``T <t> <gen>:<n> …`` (how many bytes it has written on each pty), because the
+  the vessel stops and answers ``T <t> <gen>:<n> … <x> <y> <ψ> <u> <v> <r>`` (how many bytes it has written on
+  each pty, then the truth: pose at t and body velocity, for the recording's ``/mock/truth``), because the
   loop may react to them at t. Otherwise it answers at ``T``.
 
 ``pace`` K (``--speed K``) holds each event back until K × the wall time since the first request, so a person
@@ -65,8 +66,9 @@ class _Wire:
         self.received = 0                         # bytes read from the pty (this generation)
 
     def reset(self, gen: int) -> None:
+        """A new pty (the first, or a reopened one): counts start again. Output queued while it was closed was
+        dropped when written; what is queued now is for this one."""
         self.gen = gen
-        self.segments.clear()
         self.arrivals.clear()
         self.delivered = self.received = 0
 
@@ -179,7 +181,10 @@ class LockstepServer:
         for name in self.order:
             dev, wire = self.v.devices[name], self._wire(name)
             parts.append(f"{wire.gen}:-" if dev.pty is None else f"{wire.gen}:{wire.delivered}")
-        return f"T {self.now} {' '.join(parts)}\n".encode("ascii")
+        x, y, psi = self.v._pose_at(self.now / NS)
+        u, v, r = (float(c) for c in self.v._state.nu)
+        truth = " ".join(f"{c!r}" for c in (x, y, psi, u, v, r))
+        return f"T {self.now} {' '.join(parts)} {truth}\n".encode("ascii")
 
     def _wire(self, name: str) -> _Wire:
         """The device's wire, reset when its pty is a new one (a port_close fault ended)."""

@@ -36,6 +36,7 @@ class Motors(Protocol):
     def stop_all(self, wait: float = 0.2) -> bool: ...
     def faults(self) -> tuple[bool, ...]: ...
     def events(self) -> list[MotorEvent]: ...
+    def last_change(self) -> float | None: ...
     def close(self) -> None: ...
 
 
@@ -59,6 +60,10 @@ class RoboteqMotors:
 
     def events(self) -> list[MotorEvent]:
         return [MotorEvent(e.time, ctl.name, e.kind, e.detail) for ctl in self.bank.controllers for e in ctl.events()]
+
+    def last_change(self) -> float | None:
+        """When the newest changed command had reached its controller (see AX3500.last_change)."""
+        return max((t for t in (c.last_change() for c in self.bank.controllers) if t is not None), default=None)
 
     def close(self) -> None:
         self.bank.close()
@@ -90,6 +95,10 @@ class HubMotors:
 
     def events(self) -> list[MotorEvent]:
         return [MotorEvent(e.time, self.hub.name, e.kind, e.detail) for e in self.hub.events()]
+
+    def last_change(self) -> float | None:
+        """When the newest frame had reached the hub (every cycle sends one)."""
+        return self.hub.last_sent_at
 
     def close(self) -> None:
         self.hub.close()

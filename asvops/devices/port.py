@@ -62,6 +62,11 @@ class SerialSettings:
     parity: str = "N"
     stopbits: float = 1
 
+    @property
+    def char_time_s(self) -> float:
+        """Seconds one character takes on the line: start bit, data bits, parity bit, stop bits."""
+        return (1 + self.bytesize + (self.parity.upper() != "N") + float(self.stopbits)) / self.baudrate
+
     def __str__(self) -> str:
         stop = int(self.stopbits) if float(self.stopbits).is_integer() else self.stopbits
         return f"{self.baudrate} {self.bytesize}{self.parity}{stop}"

@@ -198,6 +198,8 @@ class RabbitHub:
         self._status_time: float | None = None
         self._closing = False
         self._buf = bytearray()
+        self.char_time_s = (1 + int(bytesize) + (str(parity).upper() != "N") + float(stopbits)) / baudrate
+        self.last_sent_at: float | None = None  # when the newest frame had reached the hub (line speed)
         self._thread = clock.start_thread(self._read_loop, f"hub-{self.name}")
 
     # ---- the loop's side ---------------------------------------------------------------------------------
@@ -230,6 +232,7 @@ class RabbitHub:
             raise DeviceError(f"{self.name}: write failed: {e}") from None
         if n is not None and n != len(data):
             self._note("write_failed", seq, f"frame {seq}: wrote {n} of {len(data)} bytes")
+        self.last_sent_at = self.clock.now() + len(data) * self.char_time_s
         return seq
 
     def send_thrust(self, thrust_n: object, maps: Sequence[ThrustMap]) -> int:

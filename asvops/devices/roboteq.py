@@ -195,6 +195,7 @@ class _Channel:
     reverse_default: bool = False             # letter case used for zeros
     failed: bool = False                      # the latest command was given up on
     acked_at: float = 0.0                     # monotonic time of the last '+' for this channel
+    changed_at: float | None = None           # when the last new value had reached the controller (line speed)
 
 
 _open = open_url
@@ -230,6 +231,9 @@ class AX3500:
         self.telemetry_period = telemetry_period
         self.clock = clock
         self.idle_poll = float(idle_poll)
+        # a character's time on the line: start, data, parity and stop bits
+        self.char_time_s = (1 + int(bytesize) + (str(parity).upper() != "N") + float(stopbits)) / baudrate
+        self._wrote_at = 0.0
         self.serial = (opener or _open)(url, baudrate=baudrate, bytesize=bytesize, parity=parity,
                                         stopbits=stopbits, xonxoff=False, rtscts=False, dsrdtr=False,
                                         timeout=poll_interval, write_timeout=max(0.1, reply_timeout))
@@ -336,6 +340,7 @@ class AX3500:
             self.serial.write(sent)
         except (serial.SerialException, OSError) as e:
             raise DeviceError(f"{self.name}: write failed: {e}") from None
+        self._wrote_at = self.clock.now() + len(sent) * self.char_time_s
         buf = bytearray()
         deadline = self.clock.now() + self.reply_timeout
         while True:
@@ -530,6 +535,13 @@ class AX3500:
             self._cond.notify_all()
             return t
 
+    def last_change(self) -> float | None:
+        """When the newest changed (not keep-alive) command had reached the controller, by the line speed
+        (the time its write ended plus its characters' time on the line), or None."""
+        with self._cond:
+            times = [c.changed_at for c in self._channels.values() if c.changed_at is not None]
+        return max(times, default=None)
+
     def wait_stopped(self, since: float, wait: float) -> bool:
         """Wait up to ``wait`` s until both channels acknowledged zero after ``since``."""
         with self._cond:
@@ -576,6 +588,8 @@ class AX3500:
             c = self._channels[ch]
             c.failed = not ok
             if ok:
+                if c.applied != sent:
+                    c.changed_at = self._wrote_at
                 c.applied = sent
                 c.acked_at = now
                 c.hold_until = 0.0

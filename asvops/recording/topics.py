@@ -63,6 +63,7 @@ LOOP_INPUTS = "/loop/inputs"
 EVENTS = "/events"
 RUN_SUMMARY = "/run/summary"
 RUN_PLAN = "/run/plan"
+MOCK_TRUTH = "/mock/truth"
 
 LOCATION_FIX = "foxglove.LocationFix"
 LOG = "foxglove.Log"
@@ -80,6 +81,7 @@ LOOP_TIMING_SCHEMA = "asvops.LoopTiming"
 STEP_INPUTS = "asvops.StepInputs"
 SUMMARY = "asvops.Summary"
 PLAN = "asvops.Plan"
+TRUTH = "asvops.MockTruth"
 
 TOPIC_SCHEMAS: dict[str, str] = {
     GPS_FIX: LOCATION_FIX,
@@ -97,6 +99,7 @@ TOPIC_SCHEMAS: dict[str, str] = {
     EVENTS: LOG,
     RUN_SUMMARY: SUMMARY,
     RUN_PLAN: PLAN,
+    MOCK_TRUTH: TRUTH,
 }
 """Every fixed topic and its schema name; raw-byte topics come from :func:`raw_topic`."""
 
@@ -245,6 +248,13 @@ SCHEMAS: dict[str, dict] = {
         "course_deg": _number("Course over ground, degrees clockwise from true north"),
     }, required=["t_arrival", "fix_time", "latitude", "longitude", "altitude", "quality", "satellites", "hdop",
                  "speed_mps", "course_deg"]),
+    TRUTH: _object(TRUTH, "Where the mock vessel really is at a tick (lockstep runs on the mock only)", {
+        "t": _number("Tick time, loop clock s", nullable=False),
+        "p": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3,
+              "description": "Pose [north m, east m, psi rad] of the centre of mass in the mission frame"},
+        "nu": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3,
+               "description": "Body velocity over ground [u m/s, v m/s, r rad/s]"},
+    }),
     HEADING: _object(HEADING, "A compass heading as read", {
         "t_arrival": _number("Loop monotonic time (s) when the sentence arrived", nullable=False),
         "heading_deg": _number("Heading, degrees clockwise from north (as the compass sent it)"),
@@ -353,6 +363,12 @@ SCHEMAS: dict[str, dict] = {
                                     "bytes_written": {"type": "integer"},
                                     "topics": {"type": "object", "additionalProperties": {"type": "integer"}},
                                     "error": {"type": ["string", "null"]}}},
+        "clock": {"type": "string", "description": "The clock the run ran on: lockstep (a mock vessel's virtual "
+                  "time) or wall"},
+        "command_latency_s": {"type": "object", "description": "GPS epoch to the last command it changed reaching "
+                              "its controller, by the line speeds (absent: no fix changed a command)",
+                              "properties": {"median": {"type": "number"}, "max": {"type": "number"},
+                                             "count": {"type": "integer"}}},
     }, required=["duration_s", "reason", "exit_code", "counts"]),
 }
 """Schema name → JSON schema (draft 2020-12)."""
@@ -481,6 +497,11 @@ def gps_fix(t_arrival: float, latitude: float | None, longitude: float | None, a
             "longitude": _opt(longitude), "altitude": _opt(altitude), "quality": int(quality),
             "satellites": None if satellites is None else int(satellites), "hdop": _opt(hdop),
             "speed_mps": _opt(speed_mps), "course_deg": _opt(course_deg)}
+
+
+def mock_truth(t: float, pose: Sequence[float], nu: Sequence[float]) -> dict:
+    """An ``asvops.MockTruth``."""
+    return {"t": float(t), "p": [float(x) for x in pose], "nu": [float(x) for x in nu]}
 
 
 def heading(t_arrival: float, heading_deg: float, reference: str = "magnetic", psi: float | None = None) -> dict:

@@ -15,7 +15,9 @@ nothing another process can reach, strict ordering, and end-of-file on either si
 so neither can hang on a dead partner. One line each way per step, in ASCII:
 
     loop → vessel   A <T_ns> <gen>:<tx> …      advance to T at most; the loop has written tx bytes per port
-    vessel → loop   T <t_ns> <gen>:<n>|- …     now at t ≤ T; n bytes written per port (``-``: port closed)
+    vessel → loop   T <t_ns> <gen>:<n>|- … x y ψ u v r
+                                               now at t ≤ T; n bytes written per port (``-``: port closed);
+                                               the truth at t (pose in the mission frame, body velocity)
 
 ``gen`` counts a port's openings on the vessel (a ``port_close`` fault makes a new pty), so counts of a pty
 that is gone are never mistaken for the new one's. Times are integer nanoseconds, so every run adds them up
@@ -61,7 +63,8 @@ class MockLink:
         self._buf = bytearray()
         self.steps = 0
 
-    def advance(self, until_ns: int, tx: list[tuple[int, int]]) -> tuple[int, list[tuple[int, int | None]]]:
+    def advance(self, until_ns: int, tx: list[tuple[int, int]]
+                ) -> tuple[int, list[tuple[int, int | None]], tuple[float, ...]]:
         parts = " ".join(f"{g}:{n}" for g, n in tx)
         try:
             os.write(self._w, f"A {until_ns} {parts}\n".encode("ascii"))
@@ -70,14 +73,18 @@ class MockLink:
             raise MockLinkError(f"the mock vessel's lockstep channel failed: {e}") from None
         self.steps += 1
         fields = line.split()
-        if len(fields) != 2 + len(self.devices) or fields[0] != b"T":
+        n = len(self.devices)
+        try:
+            if len(fields) != 8 + n or fields[0] != b"T":
+                raise ValueError("wrong field count")
+            counts: list[tuple[int, int | None]] = []
+            for f in fields[2:2 + n]:
+                g, _, c = f.partition(b":")
+                counts.append((int(g), None if c == b"-" else int(c)))
+            return int(fields[1]), counts, tuple(float(x) for x in fields[2 + n:])
+        except ValueError:
             raise MockLinkError(f"the mock vessel said {bytes(line)[:200]!r} (expected 'T <ns> <gen>:<count> …' for "
-                                f"{len(self.devices)} ports)")
-        counts: list[tuple[int, int | None]] = []
-        for f in fields[2:]:
-            g, _, n = f.partition(b":")
-            counts.append((int(g), None if n == b"-" else int(n)))
-        return int(fields[1]), counts
+                                f"{n} ports, then six truth values)") from None
 
     def _readline(self) -> bytes:
         while True:
@@ -210,6 +217,7 @@ class LockstepClock:
         self._ports = [_PortState(self) for _ in self.devices]
         self._paths: dict[str, int] = {}
         self.error: str | None = None  # why the vessel cannot be reached any more
+        self.truth: tuple[float, ...] | None = None  # the vessel's (x, y, ψ, u, v, r) at now, from its last answer
 
     # ---- the Clock interface -----------------------------------------------------------------------------
 
@@ -356,7 +364,7 @@ class LockstepClock:
             self._now_ns = target
             return
         try:
-            t, counts = self.link.advance(target, [(p.gen, p.tx) for p in self._ports])
+            t, counts, self.truth = self.link.advance(target, [(p.gen, p.tx) for p in self._ports])
         except MockLinkError as e:
             self.error = str(e)
             self._now_ns = target

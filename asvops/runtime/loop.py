@@ -155,6 +155,10 @@ class RunSummary:
     recording: str
     recording_bytes: int
     within_tolerance: bool | None
+    # from a GPS epoch (the receiver starting the fix's sentence) to the last command it changed reaching its
+    # controller, by the ports' line speeds: median, max, count of fixes (None: no fix changed a command)
+    command_latency_s: dict | None = None
+    clock: str = "wall"  # the clock the run ran on: "lockstep" (a mock vessel's virtual time) or "wall"
 
 
 class MissionRun:
@@ -421,6 +425,11 @@ class MissionRun:
         gps_watch, compass_watch = LineWatch("GPS"), LineWatch("compass")
         stalled_until, stall_text = -math.inf, ""
         k = 0
+        # GPS epoch → the commands it caused at their controllers: (epoch, tick) awaiting, and the latencies
+        awaiting: tuple[float, float] | None = None
+        latencies: list[float] = []
+        epoch: float | None = None
+        last_commands: np.ndarray | None = None
         exit_code, reason = EXIT_COMPLETED, "mission complete"
         zero = np.zeros(prof.B.shape[1])
         # the schedule is t_k = anchor + k·T; only the anchor moves, to put ticks just after the fixes arrive
@@ -449,6 +458,8 @@ class MissionRun:
                     if aligner is not None:
                         aligner.observe(item.time)
                     self._record_fix(item.time, msg)
+                    # the epoch: when the receiver began the sentence, its characters' time on the line earlier
+                    epoch = item.time - (len(item.sentence.raw) + 2) * self.gps.settings.char_time_s  # + CR LF
                     last_fix_info = f"q{msg.quality} {msg.satellites} sats HDOP {msg.hdop}"
             for item in self._drain(self.compass):
                 msg = item.message
@@ -463,6 +474,14 @@ class MissionRun:
                     self._event(*change, tick)
                     if change[0] == "warning" and f"{watch.device} input damaged" not in faults:
                         faults.append(f"{watch.device} input damaged")
+            if awaiting is not None:  # the last fix's commands have reached the controllers by now
+                reached = self.motors.last_change()
+                if reached is not None and reached >= awaiting[1]:
+                    latencies.append(reached - awaiting[0])
+                awaiting = None
+            if cfg.lockstep is not None and cfg.lockstep.truth is not None:
+                x = cfg.lockstep.truth
+                self._write(records.MOCK_TRUTH, tick, records.mock_truth(tick, x[:3], x[3:]))
             hold = None
             motor_faults = self.motors.faults()
             failing = [i for i, f in enumerate(motor_faults) if f and i not in lost]
@@ -512,6 +531,9 @@ class MissionRun:
             last_out = out
             tau = out.tau if out.abort is None else zero
             commands = self.motors.command(tau)
+            if fixes and epoch is not None and (last_commands is None or not np.array_equal(commands, last_commands)):
+                awaiting = (epoch, tick)
+            last_commands = commands
             self._record_tick(k, tick, wall_start, inputs, out, tau, commands, step_s, jitter, overrun_streak > 0)
             for level, text in out.events:
                 self._event(level, text, tick)
@@ -560,7 +582,7 @@ class MissionRun:
             reason, exit_code = self._stop_reason
         self._stop_everything()
         self._event("info" if exit_code == 0 else "warning", f"run ended: {reason}")
-        return self._finish(exit_code, reason, errors, cycles, missed, saturated, held, faults)
+        return self._finish(exit_code, reason, errors, cycles, missed, saturated, held, faults, latencies)
 
     def _replan(self, params, state, last_out: StepOutput | None, tick: float, lost: set[int],
                 why: str):
@@ -704,7 +726,7 @@ class MissionRun:
                 pass
 
     def _finish(self, exit_code: int, reason: str, errors: list, cycles: int, missed: int, saturated: int = 0,
-                held: int = 0, faults: list | None = None) -> RunSummary:
+                held: int = 0, faults: list | None = None, latencies: list | None = None) -> RunSummary:
         axes = ("north", "east", "heading")
         scale = (1.0, 1.0, 180.0 / math.pi)
         if errors:
@@ -724,7 +746,10 @@ class MissionRun:
                              missed_cycles=missed, max_abs_error=max_err, rms_error=rms, final_abs_error=final,
                              saturated_fraction=saturated / cycles if cycles else 0.0,
                              hold_fraction=held / cycles if cycles else 0.0, faults=list(faults or []),
-                             recording=str(self.config.log_path), recording_bytes=0, within_tolerance=within)
+                             recording=str(self.config.log_path), recording_bytes=0, within_tolerance=within,
+                             command_latency_s=({"median": float(np.median(latencies)), "max": float(max(latencies)),
+                                                 "count": len(latencies)} if latencies else None),
+                             clock="lockstep" if self.config.lockstep is not None else "wall")
         rec = self.recorder
         if rec is not None:
             try:

@@ -7,6 +7,8 @@ from dataclasses import asdict
 from asvops.recording import topics as T
 
 PLAN = T.RUN_PLAN
+MOCK_TRUTH = T.MOCK_TRUTH
+mock_truth = T.mock_truth
 EVENTS = T.EVENTS
 LOCATION_FIX = T.GPS_FIX
 GPS_DETAIL = T.GPS_FIX_DETAIL
@@ -103,5 +105,5 @@ def summary(s) -> dict:
     d = asdict(s)
     out = T.run_summary(s.duration_s, s.reason, s.exit_code,
                         {"cycles": s.cycles, "missed_cycles": s.missed_cycles})
-    out.update({k: v for k, v in d.items() if k not in out})
+    out.update({k: v for k, v in d.items() if k not in out and not (k == "command_latency_s" and v is None)})
     return out
