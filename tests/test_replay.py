@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 from asvops import replay as R
+from asvops.benchmarks.replay import benchmark_rerun
 from asvops.errors import AsvopsError, ConfigError, RecordingError
 from asvops.profiles import MISSIONS_DIR, PROFILES_DIR, parse_profile
 from asvops.recording import topics as T
@@ -295,7 +296,7 @@ def test_toml_text_reads_back_random_documents(doc):
 # ------------------------------------------------------------------------------------------------- benchmark
 
 def test_benchmark_rerun_reports_speed_and_reproduces_its_own_recording():
-    result = R.benchmark_rerun(20.0)
+    result = benchmark_rerun(20.0)
     assert result["ticks"] == 200 and result["duration_s"] == pytest.approx(20.0)
     assert result["exact"] and result["max_command_deviation"] == 0 and result["max_tau_net_deviation"] == 0.0
     assert result["x_real_time"] == pytest.approx(result["duration_s"] / result["wall_s"])

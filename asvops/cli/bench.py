@@ -401,7 +401,7 @@ def latency_section(opts: BenchOptions) -> SectionResult:
 def replay_section(opts: BenchOptions) -> SectionResult:
     """``replay log --rerun`` (open, read, rerun every tick through the step, compare, summarise) of a synthetic
     10 Hz recording: an hour at the default --samples 500 (--samples × 7.2 s)."""
-    from asvops.replay import benchmark_rerun
+    from asvops.benchmarks.replay import benchmark_rerun
 
     r = benchmark_rerun(min(3600.0, opts.samples * 7.2), seed=opts.seed)
     result = SectionResult(columns=[("duration_s", "recorded s"), ("ticks", "ticks"), ("wall_s", "wall s"),
