@@ -20,6 +20,7 @@ from asvops.errors import InputError
 from asvops.profiles import Mission, Profile
 from asvops.runtime.config import make_allocator, plan_mission, step_params
 from asvops.runtime.step import Fix, HeadingFix, Inputs, initial_step_state, step
+from asvops.runtime.summary import tracking_errors
 
 
 @dataclass(frozen=True)
@@ -67,24 +68,20 @@ class SimResult:
 
     @property
     def error(self) -> np.ndarray:
-        """Truth minus reference: north m, east m, heading rad (wrapped)."""
+        """Truth minus reference: north m, east m, heading rad (wrapped to (−π, π])."""
         e = self.pose - self.pose_d
-        e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        e[:, 2] = np.pi - (np.pi - e[:, 2]) % (2 * np.pi)
         return e
 
     def summary(self) -> dict:
-        e = self.error
-        axes = ("north", "east", "heading")
-        scale = (1.0, 1.0, 180.0 / math.pi)  # heading in degrees for people
         duration = float(self.t[-1] - self.t[0]) if len(self.t) > 1 else 0.0
+        rate = (len(self.t) - 1) / duration if duration > 0 else math.inf
         return {
             "duration_s": duration,
             "wall_s": self.wall_s,
             "speedup": duration / self.wall_s if self.wall_s > 0 else math.inf,
             "cycles": int(len(self.t)),
-            "max_abs_error": {a: float(np.max(np.abs(e[:, i]))) * scale[i] for i, a in enumerate(axes)},
-            "rms_error": {a: float(np.sqrt(np.mean(e[:, i] ** 2))) * scale[i] for i, a in enumerate(axes)},
-            "final_abs_error": {a: float(abs(e[-1, i])) * scale[i] for i, a in enumerate(axes)},
+            **tracking_errors(self.error, rate).as_dict(),  # as run mission and replay log summarise
             "max_thrust": float(np.max(self.tau)) if self.tau.size else 0.0,
             "saturated_fraction": float(np.mean(self.saturated)),
             "max_residual": float(np.max(self.residual)),

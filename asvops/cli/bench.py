@@ -312,7 +312,8 @@ def measure_latency(rate_hz: float, seconds: float, profile_name: str = "usna-ta
     profile = replace(load_profile(profile_name), rate_hz=float(rate_hz))
     with tempfile.TemporaryDirectory() as tmp:
         io_path, log_path = Path(tmp) / "io.log", Path(tmp) / "run.mcap"
-        vessel = MockVessel(str(profile.source), str(mission.source), 1.0, "roboteq", ["--io-log", str(io_path)])
+        vessel = MockVessel(str(profile.source), str(mission.source), 1.0, "roboteq", ["--io-log", str(io_path)],
+                            lockstep=False)  # real time on purpose: this measures the machine, not the wires
         try:
             run = MissionRun(RunConfig(mission=mission, profile=profile, ports=Ports.from_mock(vessel.ports()),
                                        log_path=log_path, mock=True))
@@ -443,7 +444,8 @@ def load_run(profile_text: str, mission_text: str, speed: float, label: str) -> 
         (Path(tmp) / "profile.toml").write_text(profile_text)
         (Path(tmp) / "mission.toml").write_text(mission_text.replace("@PROFILE@", str(Path(tmp) / "profile.toml")))
         cmd = [sys.executable, "-m", "asvops", "run", "mission", str(Path(tmp) / "mission.toml"), "--mock",
-               "--speed", repr(speed), "--no-dashboard", "--json", "--log-dir", str(Path(tmp) / "logs")]
+               "--clock", "wall", "--speed", repr(speed), "--no-dashboard", "--json", "--log-dir",
+               str(Path(tmp) / "logs")]
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         rss: list[tuple[float, int]] = []
         t0 = time.monotonic()
@@ -512,6 +514,54 @@ def load_section(opts: BenchOptions) -> SectionResult:
     return result
 
 
+# --------------------------------------------------------------------------------------------------------
+# lockstep: whole mock missions as fast as the CPU allows
+
+
+def lockstep_run(mission: str) -> dict:
+    """``asvops run mission MISSION --mock --speed max`` as a user runs it (a child process: start-up, imports,
+    pre-flight and all); its summary says how much mission time it covered."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", mission, "--mock", "--speed", "max",
+                               "--json", "--log-dir", tmp], capture_output=True, text=True, timeout=900)
+        wall = time.perf_counter() - t0
+    try:
+        summary = json.loads(proc.stdout)
+    except json.JSONDecodeError:
+        summary = {"duration_s": math.nan, "exit_code": proc.returncode, "within_tolerance": None, "cycles": 0,
+                   "command_latency_s": None}
+    duration = summary["duration_s"] or math.nan
+    lat = summary.get("command_latency_s") or {}
+    return {"mission": mission, "duration_s": duration, "wall_s": wall, "fraction": wall / duration,
+            "x_real_time": duration / wall, "exit_code": summary["exit_code"],
+            "within_tolerance": summary["within_tolerance"], "latency_median_ms": lat.get("median", math.nan) * 1e3,
+            "latency_max_ms": lat.get("max", math.nan) * 1e3}
+
+
+def lockstep_section(opts: BenchOptions) -> SectionResult:
+    """The shipped missions on the lockstep mock at ``--speed max``: wall time against mission time."""
+    result = SectionResult(columns=[("mission", "mission"), ("duration_s", "mission s"), ("wall_s", "wall s"),
+                                    ("x_real_time", "× real time"), ("exit_code", "exit"),
+                                    ("within_tolerance", "within tol."), ("latency_median_ms", "latency median ms"),
+                                    ("latency_max_ms", "latency max ms")])
+    for mission, limit in (("mill-creek", 30.0), ("tank-setpoint", 15.0)):
+        row = lockstep_run(mission)
+        result.rows.append(row)
+        result.checks.append(_check(f"{mission}: wall time × {limit:g} / mission time", row["fraction"] * limit,
+                                    1.0))
+        result.checks.append(_check(f"{mission}: exit code", row["exit_code"], 0))
+    result.notes.append("wall time of the whole command as a user runs it (interpreter start-up, imports, the mock "
+                        "vessel's start, pre-flight); latency: GPS epoch → the last command it changed at its "
+                        "controller, by the ports' line speeds (the run's command_latency_s).")
+    return result
+
+
 SECTIONS: list[Section] = [
     Section("allocation", "Thrust allocation: one solve (24)-(25), warm-started where the method can",
             allocation_section),
@@ -521,6 +571,7 @@ SECTIONS: list[Section] = [
     Section("latency", "Latency: GPS sentence at the mock → motor command at the mock, over ptys",
             latency_section),
     Section("replay", "replay log --rerun of a long 10 Hz recording", replay_section),
+    Section("lockstep", "Lockstep mock missions at --speed max: wall time against mission time", lockstep_section),
     Section("load", "Load: long missions on the mock, memory and timing", load_section, default=False),
 ]
 

@@ -250,6 +250,10 @@ class NmeaFramer:
         self.require_checksum = bool(require_checksum)
         self.max_length = max(int(max_length), 8)
         self._prompt_bytes = frozenset(prompts)
+        # a run of ordinary body characters (printable, not a sentence start, '*' or a prompt) is taken whole:
+        # the state machine below only needs to see the bytes that can change its state
+        plain = bytes(b for b in range(0x20, 0x7F) if b not in (_DOLLAR, _BANG, _STAR) and b not in prompts)
+        self._body_run = re.compile(b"[" + b"".join(b"\\x%02x" % b for b in plain) + b"]+")
         self.counts: Counter[str] = Counter()
         self.prompts = 0
         self.recent_rejects: deque[tuple[str, bytes]] = deque(maxlen=_RECENT)
@@ -332,7 +336,21 @@ class NmeaFramer:
             self.counts["dropped_bytes"] += len(raw) - len(clean)
         prompts = self._prompt_bytes
         maxlen = self.max_length
-        for b in clean:
+        body_run = self._body_run.match
+        i, n = 0, len(clean)
+        while i < n:
+            b = clean[i]
+            if self._state == _BODY:
+                m = body_run(clean, i)
+                if m is not None:
+                    self._buf += clean[i:m.end()]
+                    i = m.end()
+                    if len(self._buf) > maxlen:
+                        self._reject(Reason.TOO_LONG, self._buf)
+                        self._buf = bytearray()
+                        self._state = _SKIP
+                    continue
+            i += 1
             if b in prompts:
                 self.prompts += 1
                 if self._state in (_BODY, _CHECK):
@@ -399,10 +417,17 @@ class NmeaFramer:
 
 
 def _xor(data: bytes) -> int:
+    """The NMEA checksum: the XOR of every byte (the bytes folded 8 at a time as one integer, then its 8
+    bytes folded: XOR does not care how the bytes are grouped)."""
+    pad = -len(data) % 8
+    words = memoryview(bytes(data) + bytes(pad)).cast("Q")
     x = 0
-    for b in data:
-        x ^= b
-    return x
+    for w in words:
+        x ^= w
+    x ^= x >> 32
+    x ^= x >> 16
+    x ^= x >> 8
+    return x & 0xFF
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ import numpy as np
 
 from asvops.errors import InputError
 from asvops.replay.setup import Setup
-from asvops.replay.summary import Side, _final_ticks
+from asvops.replay.summary import Side
 from asvops.replay.ticks import RecordedTick
 from asvops.runtime.step import StepOutput, StepParams, step
 
@@ -148,8 +148,8 @@ class RerunComparison:
         self.setup = setup
         self.t_start = float(setup.params.t_start)
         rate = setup.recorded_rate_hz
-        self.rec = Side(_final_ticks(rate))
-        self.new = Side(_final_ticks(rate))
+        self.rec = Side(rate)
+        self.new = Side(rate)
         self.n = setup.params.allocator.n
         self.comparable = setup.recorded_thrusters in (None, self.n)
         self.max_cmd = 0

@@ -10,9 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from asvops.core.model import wrap_angle
 from asvops.recording import topics as T
 from asvops.recording.reader import Recording
+from asvops.runtime.summary import tracking_errors
 from asvops.replay.ticks import TICK_TOPICS, RecordedTick, _number_or_none, _three, read_ticks
 
 _LEVELS = {v: k for k, v in T.LOG_LEVELS.items()}
@@ -35,14 +35,13 @@ def _rows(rows: list) -> np.ndarray:
 class Side:
     """Accumulates one side of a run (recorded, or rerun): tracking error estimate − reference (north m, east m,
     heading wrapped to (−π, π], reported in degrees), saturated and held ticks, allocation solve times. The
-    final error is the mean over the last ``final_ticks`` ticks with an estimate (the loop's summary uses its
-    last FINAL_WINDOW_S seconds, so that one noisy fix does not decide it).
+    errors are summarised as the loop's own summary does (:func:`asvops.runtime.summary.tracking_errors`).
 
     :meth:`add` only keeps what it is given (a long run's per-tick cost must stay small); :meth:`result` does
     the arithmetic."""
 
-    def __init__(self, final_ticks: int = 1) -> None:
-        self.final_ticks = max(1, int(final_ticks))
+    def __init__(self, rate_hz: float = math.inf) -> None:
+        self.rate_hz = rate_hz  # the ticks' rate, for the final error's window (inf: the last tick alone)
         self.estimates: list = []
         self.references: list = []
         self.ticks = self.saturated = self.held = 0
@@ -66,15 +65,10 @@ class Side:
         without an estimate), ``saturated_fraction``, ``hold_fraction``, ``held_ticks``, ``ticks`` and
         ``allocation_time_us`` ({median, p99, max})."""
         axes = ("north", "east", "heading")
-        scale = (1.0, 1.0, 180.0 / math.pi)
         if self.estimates:
             # None (a non-finite number in the JSON) becomes NaN, and so does anything that is not a number
-            e = _rows(self.estimates) - _rows(self.references)
-            e[:, 2] = [wrap_angle(x) if math.isfinite(x) else x for x in e[:, 2].tolist()]
-            max_err = {a: float(np.max(np.abs(e[:, i]))) * scale[i] for i, a in enumerate(axes)}
-            rms = {a: float(np.sqrt(np.mean(e[:, i] ** 2))) * scale[i] for i, a in enumerate(axes)}
-            last = e[-self.final_ticks:].mean(axis=0)  # as the loop's summary: the mean over its last seconds
-            final = {a: float(abs(last[i])) * scale[i] for i, a in enumerate(axes)}
+            tracked = tracking_errors(_rows(self.estimates) - _rows(self.references), self.rate_hz)
+            max_err, rms, final = tracked.max_abs_error, tracked.rms_error, tracked.final_abs_error
         else:
             max_err = {a: None for a in axes}
             rms = dict(max_err)
@@ -135,13 +129,6 @@ class LogSummary:
         return d
 
 
-def _final_ticks(rate_hz: float) -> int:
-    """How many ticks the loop's summary averages for the final error (asvops.runtime.loop.FINAL_WINDOW_S)."""
-    from asvops.runtime.loop import FINAL_WINDOW_S
-
-    return max(1, int(round(FINAL_WINDOW_S * rate_hz))) if rate_hz > 0 and math.isfinite(rate_hz) else 1
-
-
 def _recorded_rate(recording: Recording) -> float:
     return _float_or_nan(str(recording.metadata.get("rate_hz", "nan")))
 
@@ -152,7 +139,7 @@ class LogStats:
 
     def __init__(self, recording: Recording) -> None:
         self.recording = recording
-        self.side = Side(_final_ticks(_recorded_rate(recording)))
+        self.side = Side(_recorded_rate(recording))
         self.spans: dict[str, list] = {}
         self.events: list[tuple[int, int, str]] = []
         self.plan: dict | None = None

@@ -49,6 +49,7 @@ from asvops.runtime.clock import PhaseAligner
 from asvops.runtime.lockstep import LockstepClock
 from asvops.runtime.config import make_allocator, plan_mission, reduced_tau_max, remaining_mission, step_params
 from asvops.runtime.intake import LineWatch, heading_fix, position_fix
+from asvops.runtime.summary import FINAL_WINDOW_S, tracking_errors  # noqa: F401 - FINAL_WINDOW_S for importers
 from asvops.runtime.step import Inputs, StepOutput, initial_step_state, step
 
 log = logging.getLogger(__name__)
@@ -63,7 +64,6 @@ MOTOR_FAULT_GRACE_WALL_S = 0.25  # and at least this long in wall time, for a mo
 # the motor drivers' events that are also run events (the rest, per attempt, stay on /motors/ack)
 MOTOR_EVENT_LEVELS = {"not_responding": "warning", "responding": "info", "watchdog": "warning", "reset": "warning",
                       "failed": "warning", "wdt": "warning", "err": "warning", "faults": "warning"}
-FINAL_WINDOW_S = 5.0  # the summary's final error is the mean error over the run's last 5 s
 SWITCH_INTERVAL_S = 2e-4  # see MissionRun.execute
 
 
@@ -727,19 +727,12 @@ class MissionRun:
 
     def _finish(self, exit_code: int, reason: str, errors: list, cycles: int, missed: int, saturated: int = 0,
                 held: int = 0, faults: list | None = None, latencies: list | None = None) -> RunSummary:
-        axes = ("north", "east", "heading")
-        scale = (1.0, 1.0, 180.0 / math.pi)
-        if errors:
-            e = np.array(errors)
-            max_err = {a: float(np.max(np.abs(e[:, i]))) * scale[i] for i, a in enumerate(axes)}
-            rms = {a: float(np.sqrt(np.mean(e[:, i] ** 2))) * scale[i] for i, a in enumerate(axes)}
-            # the final error: the mean over the last FINAL_WINDOW_S, so one noisy fix does not decide it
-            last = e[-max(1, int(round(FINAL_WINDOW_S * self.config.profile.rate_hz))):].mean(axis=0)
-            final = {a: float(abs(last[i])) * scale[i] for i, a in enumerate(axes)}
-            m = self.config.mission
-            within = bool(math.hypot(last[0], last[1]) <= m.tolerance_m and final["heading"] <= m.tolerance_deg)
+        tracked = tracking_errors(errors, self.config.profile.rate_hz)
+        if tracked is not None:
+            max_err, rms, final = tracked.max_abs_error, tracked.rms_error, tracked.final_abs_error
+            within = tracked.within(self.config.mission.tolerance_m, self.config.mission.tolerance_deg)
         else:
-            max_err = rms = {a: None for a in axes}
+            max_err = rms = {a: None for a in ("north", "east", "heading")}
             final, within = None, None
         period = 1.0 / self.config.profile.rate_hz
         summary = RunSummary(exit_code=exit_code, reason=reason, duration_s=cycles * period, cycles=cycles,

@@ -302,7 +302,13 @@ def test_every_topic_of_a_real_run_exports(real_recording, tmp_path):
         cells = dict(zip(header, row))
         for key, value in expected_tracking_row(m).items():
             assert same(cell_value(cells[key], value), value), key
-    # variable-length lists of the step inputs come back as JSON
+    # the step inputs' lists of fixes: one JSON column when their length varies, else one column per element
     header, rows = read_csv(paths[T.LOOP_INPUTS])
-    fixes = header.index("fixes")
-    assert [json.loads(r[fixes]) for r in rows] == [m["fixes"] for _, _, m in rec.messages(T.LOOP_INPUTS)]
+    recorded = [m["fixes"] for _, _, m in rec.messages(T.LOOP_INPUTS)]
+    if len({len(f) for f in recorded}) > 1:
+        fixes = header.index("fixes")
+        assert [json.loads(r[fixes]) for r in rows] == recorded
+    else:  # a lockstep run: one 10 Hz fix at every 10 Hz tick
+        n, width = len(recorded[0]), len(recorded[0][0])
+        columns = [header.index(f"fixes.{i}.{j}") for i in range(n) for j in range(width)]
+        assert [[float(r[c]) for c in columns] for r in rows] == [[float(x) for f in fs for x in f] for fs in recorded]
