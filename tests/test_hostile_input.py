@@ -26,6 +26,8 @@ from asvops.errors import ConfigError
 from asvops.geo import LocalFrame
 from asvops.profiles import MISSIONS_DIR, PROFILES_DIR, load_mission, load_profile
 
+from _helpers import run_cli
+
 SIM = (PROFILES_DIR / "usna-sim.toml").read_text()
 MOVE = (MISSIONS_DIR / "paper-sim-move.toml").read_text()
 MILL = (MISSIONS_DIR / "mill-creek.toml").read_text()
@@ -153,7 +155,7 @@ PROFILES: dict[str, Case] = {
     "thrusters as numbers": Case(text(top(without_thrusters(SIM), "thrusters = [1, 2]")), "thrusters[0]",
                                  "expected a table, got an integer"),
     "no thrusters": Case(text(top(without_thrusters(SIM), "thrusters = []")), "thrusters", "at least 1"),
-    "float baud rate": Case(text(edit(SIM, 'url = "/dev/ttyUSB0"', 'url = "/dev/ttyUSB0"\nbaudrate = 9600.5')),
+    "float baud rate": Case(text(edit(SIM, "baudrate = 38400", "baudrate = 9600.5")),
                             "devices.gps.baudrate", "got a number 9600.5"),
     # non-finite and out-of-range numbers
     "nan mass": Case(text(edit(SIM, "m_u = 19.0", "m_u = nan")), "mass.m_u", "finite"),
@@ -387,17 +389,10 @@ def test_a_path_with_a_nul_is_refused_by_name(tmp_path):
 
 # ------------------------------------------------------------------------------------------------ the commands
 
-def cli(capsys, *args: str) -> tuple[int, str]:
+def cli(*args: str) -> tuple[int, str]:
     """``asvops ARGS`` in-process through the console entry point; (exit code, stdout + stderr)."""
-    from asvops.cli import main
-
-    try:
-        main(list(args))
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    captured = capsys.readouterr()
-    return code, captured.out + captured.err
+    result = run_cli(*args)
+    return result.exit_code, result.output
 
 
 @pytest.fixture
@@ -419,57 +414,57 @@ def check_cli(code: int, output: str, case: Case, path: Path) -> None:
 
 
 @pytest.mark.parametrize("name", sorted(PROFILES))
-def test_profile_check_refuses(tmp_path, capsys, name):
+def test_profile_check_refuses(tmp_path, name):
     case = PROFILES[name]
     path = case.build(tmp_path)
     png = tmp_path / "out" / "polar.png"
-    check_cli(*cli(capsys, "profile", "check", str(path), "--plot", str(png)), case, path)
+    check_cli(*cli("profile", "check", str(path), "--plot", str(png)), case, path)
     assert not png.exists()
 
 
 @pytest.mark.parametrize("name", sorted(PROFILES))
-def test_plan_with_a_hostile_profile_refuses(tmp_path, capsys, name):
+def test_plan_with_a_hostile_profile_refuses(tmp_path, name):
     case = PROFILES[name]
     path = case.build(tmp_path)
     png = tmp_path / "out" / "plan.png"
-    check_cli(*cli(capsys, "plan", "paper-sim-move", "--profile", str(path), "--plot", str(png)), case, path)
+    check_cli(*cli("plan", "paper-sim-move", "--profile", str(path), "--plot", str(png)), case, path)
     assert not png.exists()
 
 
 @pytest.mark.parametrize("name", sorted(PROFILES))
-def test_run_mission_with_a_hostile_profile_records_nothing(tmp_path, capsys, no_mock_vessel, name):
+def test_run_mission_with_a_hostile_profile_records_nothing(tmp_path, no_mock_vessel, name):
     case = PROFILES[name]
     path = case.build(tmp_path)
     logs = tmp_path / "logs"
-    check_cli(*cli(capsys, "run", "mission", "tank-setpoint", "--profile", str(path), "--mock", "--speed", "10",
+    check_cli(*cli("run", "mission", "tank-setpoint", "--profile", str(path), "--mock", "--speed", "10",
                    "--no-dashboard", "--log-dir", str(logs)), case, path)
     assert not list(tmp_path.rglob("*.mcap"))
 
 
 @pytest.mark.parametrize("name", sorted(MISSIONS))
-def test_plan_refuses(tmp_path, capsys, name):
+def test_plan_refuses(tmp_path, name):
     case = MISSIONS[name]
     path = case.build(tmp_path)
     png = tmp_path / "out" / "plan.png"
-    check_cli(*cli(capsys, "plan", str(path), "--plot", str(png)), case, path)
+    check_cli(*cli("plan", str(path), "--plot", str(png)), case, path)
     assert not png.exists()
 
 
 @pytest.mark.parametrize("name", sorted(MISSIONS))
-def test_sim_refuses(tmp_path, capsys, name):
+def test_sim_refuses(tmp_path, name):
     case = MISSIONS[name]
     path = case.build(tmp_path)
     csv = tmp_path / "out.csv"
-    check_cli(*cli(capsys, "sim", str(path), "--csv", str(csv)), case, path)
+    check_cli(*cli("sim", str(path), "--csv", str(csv)), case, path)
     assert not csv.exists()
 
 
 @pytest.mark.parametrize("name", sorted(MISSIONS))
-def test_run_mission_refuses_and_records_nothing(tmp_path, capsys, no_mock_vessel, name):
+def test_run_mission_refuses_and_records_nothing(tmp_path, no_mock_vessel, name):
     case = MISSIONS[name]
     path = case.build(tmp_path)
     logs = tmp_path / "logs"
-    check_cli(*cli(capsys, "run", "mission", str(path), "--profile", "usna-sim", "--mock", "--speed", "10",
+    check_cli(*cli("run", "mission", str(path), "--profile", "usna-sim", "--mock", "--speed", "10",
                    "--no-dashboard", "--log-dir", str(logs)), case, path)
     assert not list(tmp_path.rglob("*.mcap"))
 
@@ -592,20 +587,20 @@ def test_key_level_cases_are_valid_toml(kind, name):
 
 # ------------------------------------------------------------------------------------------------ messages verbatim
 
-def test_a_value_that_looks_like_markup_is_reported_verbatim(tmp_path, capsys):
+def test_a_value_that_looks_like_markup_is_reported_verbatim(tmp_path):
     # the terminal layer must print a message as text: a "[/]" in a value is no closing tag
     path = text(edit(MOVE, 'north = "true"', 'north = "[/]"'))(tmp_path)
-    code, output = cli(capsys, "plan", str(path))
+    code, output = cli("plan", str(path))
     assert code == 2 and "frame.north: got '[/]'" in output, output
 
 
-def test_a_message_keeps_its_bracketed_table_names(tmp_path, capsys):
+def test_a_message_keeps_its_bracketed_table_names(tmp_path):
     path = text(edit(MOVE, "north_m = 30.0", "north_m = 250.0"))(tmp_path)
-    code, output = cli(capsys, "plan", str(path))
+    code, output = cli("plan", str(path))
     assert code == 2 and "[limits] geofence_radius_m" in output, output
 
 
-def test_a_profile_named_like_markup_is_printed(tmp_path, capsys):
+def test_a_profile_named_like_markup_is_printed(tmp_path):
     path = text(edit(SIM, 'name = "usna-sim"', 'name = "[/x]"'))(tmp_path)
-    code, output = cli(capsys, "profile", "check", str(path))
+    code, output = cli("profile", "check", str(path))
     assert code == 0 and "[/x]" in output, output

@@ -25,6 +25,18 @@ from asvops.runtime.loop import EXIT_SIGINT, EXIT_SIGTERM, MissionRun, Ports, Ru
 app = typer.Typer(help="Run a mission on the vessel (or on the built-in mock vessel).", no_args_is_help=True)
 
 DEFAULT_LOG_DIR = Path("logs")
+MAX_PACE = math.inf  # --speed max (the very object: a typed "inf" is refused)
+
+
+def _pace(text: str | float) -> float:
+    if isinstance(text, (int, float)):  # the default
+        return float(text)
+    if text.strip().lower() == "max":
+        return MAX_PACE
+    try:
+        return float(text)
+    except ValueError:
+        raise typer.BadParameter(f"expected a number or max, got {text!r}") from None
 
 
 class MockVessel:
@@ -152,7 +164,7 @@ def mission(
     mission_name: str = typer.Argument(..., metavar="MISSION", help="A mission file, or a shipped mission (mill-creek, paper-sim-move, tank-setpoint)."),
     profile: str | None = typer.Option(None, "--profile", help="Use this vessel profile instead of the mission's."),
     mock: bool = typer.Option(False, "--mock", help="Run on the built-in mock vessel behind virtual serial ports."),
-    speed: str = typer.Option("1", "--speed", metavar="K|max", help="Mock only: the pace, K times real time, or max: as fast as the CPU allows (lockstep)."),
+    speed: float = typer.Option(1.0, "--speed", metavar="K|max", parser=_pace, help="Mock only: the pace, K times real time, or max: as fast as the CPU allows (lockstep)."),
     clock: str = typer.Option("lockstep", "--clock", metavar="lockstep|wall", help="Mock only: lockstep (the vessel's virtual clock: deterministic at any pace and load) or wall (real threads and deadlines, K times faster)."),
     log_dir: Path = typer.Option(DEFAULT_LOG_DIR, "--log-dir", help="Folder for the MCAP recording."),
     no_dashboard: bool = typer.Option(False, "--no-dashboard", help="Plain periodic lines instead of the live dashboard."),
@@ -168,13 +180,12 @@ def mission(
     if clock not in ("lockstep", "wall"):
         raise typer.BadParameter(f"expected lockstep or wall, got {clock!r}", param_hint="--clock")
     lockstep = mock and clock == "lockstep"
-    try:
-        pace = math.inf if speed.strip().lower() == "max" else float(speed)
-    except ValueError:
-        raise typer.BadParameter(f"expected a number or max, got {speed!r}", param_hint="--speed") from None
-    if not (pace > 0 and (math.isfinite(pace) or lockstep)) or (not lockstep and pace > 100):
-        raise typer.BadParameter(f"expected a speed in (0, 100] on the wall clock, a number > 0 or max in lockstep, "
-                                 f"got {speed}", param_hint="--speed")
+    top = 1000.0 if lockstep else 100.0  # lockstep: any pace is the same run; past 1000, say max
+    pace = speed
+    if not (0 < pace <= top or (pace is MAX_PACE and lockstep)):
+        raise typer.BadParameter(f"expected a speed in (0, {top:g}]" + (" or max" if lockstep else
+                                 " (max needs the lockstep clock)") + f", got {'max' if pace is MAX_PACE else pace}",
+                                 param_hint="--speed")
     if pace != 1.0 and not mock:
         raise typer.BadParameter("--speed only applies to the mock vessel (--mock)", param_hint="--speed")
     if clock != "lockstep" and not mock:

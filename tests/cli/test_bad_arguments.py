@@ -16,7 +16,9 @@ from pathlib import Path
 import pytest
 import typer.main
 
-from asvops.cli import app, main
+from asvops.cli import app
+
+from _helpers import run_cli
 
 
 def commands(group=None, path=()):
@@ -33,17 +35,13 @@ LEAVES = dict(commands())
 GROUPS = sorted({path[:-1] for path in LEAVES if len(path) > 1})
 
 
-def run_cli(capsys, *args: str) -> tuple[int, str]:
-    try:
-        main(list(args))
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    captured = capsys.readouterr()
+def cli(*args: str) -> tuple[int, str]:
+    """(exit code, stdout + stderr flattened)."""
+    result = run_cli(*args)
     # typer draws usage errors in a box: join the box's lines so a message split by the border reads whole
-    text = captured.out + captured.err
+    text = result.output
     flat = re.sub(r"\s*[│╭╮╰╯─]+\s*", " ", text)
-    return code, re.sub(r"\s+", " ", flat)
+    return result.exit_code, re.sub(r"\s+", " ", flat)
 
 
 @pytest.fixture(autouse=True)
@@ -72,26 +70,26 @@ def test_every_command_group_is_walked():
 
 
 @pytest.mark.parametrize("path", sorted(LEAVES), ids=" ".join)
-def test_an_unknown_option_is_a_usage_error(capsys, path):
-    usage_error(*run_cli(capsys, *path, "--no-such-option"), "No such option", "--no-such-option")
+def test_an_unknown_option_is_a_usage_error(path):
+    usage_error(*cli(*path, "--no-such-option"), "No such option", "--no-such-option")
 
 
 @pytest.mark.parametrize("path", sorted(p for p, c in LEAVES.items() if any(q.required for q in c.params)),
                          ids=" ".join)
-def test_a_missing_required_argument_is_a_usage_error(capsys, path):
-    code, text = run_cli(capsys, *path)
+def test_a_missing_required_argument_is_a_usage_error(path):
+    code, text = cli(*path)
     usage_error(code, text)
     assert "Missing" in text or "Invalid value" in text, text
 
 
 @pytest.mark.parametrize("group", GROUPS, ids=" ".join)
-def test_an_unknown_subcommand_is_a_usage_error(capsys, group):
-    usage_error(*run_cli(capsys, *group, "frobnicate"), "No such command")
+def test_an_unknown_subcommand_is_a_usage_error(group):
+    usage_error(*cli(*group, "frobnicate"), "No such command")
 
 
-def test_an_unknown_command_and_root_option(capsys):
-    usage_error(*run_cli(capsys, "frobnicate"), "No such command")
-    usage_error(*run_cli(capsys, "--version"), "No such option")
+def test_an_unknown_command_and_root_option():
+    usage_error(*cli("frobnicate"), "No such command")
+    usage_error(*cli("--version"), "No such option")
 
 
 def tow_csv(tmp_path: Path) -> str:
@@ -217,35 +215,35 @@ def fill(args: list[str], tmp_path: Path) -> list[str]:
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_bad_arguments(tmp_path, capsys, name):
+def test_bad_arguments(tmp_path, name):
     args, names = CASES[name]
     args = fill(args, tmp_path)
     if args[0] == "run" and "--log-dir" not in args:
         args += ["--log-dir", str(tmp_path / "logs")]  # never the working folder's logs/
-    usage_error(*run_cli(capsys, *args), *names)
+    usage_error(*cli(*args), *names)
     assert not list(tmp_path.rglob("*.mcap"))
 
 
 @pytest.mark.parametrize("name", sorted(LATER))
-def test_bad_arguments_of_replay_and_calibrate(tmp_path, capsys, name):
+def test_bad_arguments_of_replay_and_calibrate(tmp_path, name):
     args, names = LATER[name]
     if tuple(args[:2]) not in LEAVES:
         pytest.skip(f"asvops {' '.join(args[:2])} does not exist yet")
-    usage_error(*run_cli(capsys, *fill(args, tmp_path)), *names)
+    usage_error(*cli(*fill(args, tmp_path)), *names)
 
 
-def test_a_bad_run_writes_no_recording(tmp_path, capsys):
+def test_a_bad_run_writes_no_recording(tmp_path):
     # the value checks come before the log folder is touched
     logs = tmp_path / "logs"
     for speed in ("0", "-1", "nan"):
-        usage_error(*run_cli(capsys, "run", "mission", "tank-setpoint", "--mock", "--speed", speed, "--log-dir",
+        usage_error(*cli("run", "mission", "tank-setpoint", "--mock", "--speed", speed, "--log-dir",
                              str(logs)), "--speed")
     assert not logs.exists()
 
 
-def test_a_wiring_the_profile_cannot_give_leaves_no_recording(tmp_path, capsys):
+def test_a_wiring_the_profile_cannot_give_leaves_no_recording(tmp_path):
     logs = tmp_path / "logs"
-    usage_error(*run_cli(capsys, "run", "mission", "tank-setpoint", "--wiring", "rabbit", "--log-dir", str(logs)),
+    usage_error(*cli("run", "mission", "tank-setpoint", "--wiring", "rabbit", "--log-dir", str(logs)),
                 "hub wiring")
     assert not list(logs.glob("*.mcap"))
 
@@ -253,8 +251,8 @@ def test_a_wiring_the_profile_cannot_give_leaves_no_recording(tmp_path, capsys):
 @pytest.mark.parametrize("args", [["sim", "paper-sim-move", "--seed", "-1"],
                                   ["bench", "--samples", "1", "--repeats", "1", "--section", "allocation", "--seed",
                                    "-1"]], ids=["sim", "bench"])
-def test_a_negative_seed_is_a_usage_error(capsys, args):
-    usage_error(*run_cli(capsys, *args), "--seed")
+def test_a_negative_seed_is_a_usage_error(args):
+    usage_error(*cli(*args), "--seed")
 
 
 def test_the_console_script_reports_a_nan_rate_without_a_traceback():

@@ -1,17 +1,12 @@
-"""``asvops bench`` in-process: a tiny run, the JSON shape, the table."""
+"""``asvops bench`` in-process (the suite's ``run_cli``): a tiny run, the JSON shape, the table."""
 
 import json
 
-from typer.testing import CliRunner
-
-from asvops.cli import app
-
-runner = CliRunner()
+from _helpers import run_cli
 
 
 def test_bench_json_shape():
-    result = runner.invoke(app, ["bench", "--json", "--section", "allocation", "--samples", "15", "--repeats", "1",
-                                 "--seed", "3"])
+    result = run_cli("bench", "--json", "--section", "allocation", "--samples", "15", "--repeats", "1", "--seed", "3")
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     assert (report["samples"], report["repeats"], report["seed"]) == (15, 1, 3)
@@ -32,15 +27,15 @@ def test_bench_json_shape():
 
 
 def test_bench_table_and_unknown_section():
-    result = runner.invoke(app, ["bench", "--section", "allocation", "--samples", "5", "--repeats", "1"])
+    result = run_cli("bench", "--section", "allocation", "--samples", "5", "--repeats", "1")
     assert result.exit_code == 0, result.output
     assert "clarabel" in result.stdout and "bvls" in result.stdout and "p99" in result.stdout
-    bad = runner.invoke(app, ["bench", "--section", "nope", "--samples", "5"])
+    bad = run_cli("bench", "--section", "nope", "--samples", "5")
     assert bad.exit_code == 2 and "nope" in bad.output
 
 
 def test_bench_control_section_measures_the_step_against_a_baseline():
-    result = runner.invoke(app, ["bench", "--json", "--section", "control", "--samples", "20", "--repeats", "1"])
+    result = run_cli("bench", "--json", "--section", "control", "--samples", "20", "--repeats", "1")
     assert result.exit_code == 0, result.output
     (section,) = json.loads(result.stdout)["sections"]
     rows = {r["allocator"]: r for r in section["rows"]}
@@ -50,7 +45,7 @@ def test_bench_control_section_measures_the_step_against_a_baseline():
 
 
 def test_bench_recorder_section_compares_with_and_without_recording():
-    result = runner.invoke(app, ["bench", "--json", "--section", "recorder", "--samples", "10", "--repeats", "1"])
+    result = run_cli("bench", "--json", "--section", "recorder", "--samples", "10", "--repeats", "1")
     assert result.exit_code == 0, result.output
     (section,) = json.loads(result.stdout)["sections"]
     rows = {r["case"]: r for r in section["rows"]}
@@ -59,7 +54,7 @@ def test_bench_recorder_section_compares_with_and_without_recording():
 
 
 def test_bench_latency_section_times_fixes_through_the_mock():
-    result = runner.invoke(app, ["bench", "--json", "--section", "latency", "--samples", "100", "--repeats", "1"])
+    result = run_cli("bench", "--json", "--section", "latency", "--samples", "100", "--repeats", "1")
     assert result.exit_code == 0, result.output
     (section,) = json.loads(result.stdout)["sections"]
     assert [r["rate_hz"] for r in section["rows"]] == [10.0, 50.0]
@@ -72,7 +67,7 @@ def test_bench_latency_section_times_fixes_through_the_mock():
 
 
 def test_bench_replay_section_reruns_exactly():
-    result = runner.invoke(app, ["bench", "--json", "--section", "replay", "--samples", "10", "--repeats", "1"])
+    result = run_cli("bench", "--json", "--section", "replay", "--samples", "10", "--repeats", "1")
     assert result.exit_code == 0, result.output
     (section,) = json.loads(result.stdout)["sections"]
     (row,) = section["rows"]

@@ -10,20 +10,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asvops.cli import main
 from asvops.core.drag import fit_tow_tank
 from asvops.core.model import DRAG_NAMES
 from asvops.profiles import PROFILES_DIR, load_profile
 from asvops.recording import topics as T
 from asvops.recording.reader import open_recording
 
+from _helpers import run_cli as run_in_process  # run_cli, below, is the subprocess one
 
-def cli(capsys, *args: str) -> tuple[int, str, str]:
+
+def cli(*args: str) -> tuple[int, str, str]:
     """Run the command in-process, as the console entry point does: (exit code, stdout, stderr)."""
-    with pytest.raises(SystemExit) as exc:
-        main(list(args))
-    captured = capsys.readouterr()
-    return exc.value.code or 0, captured.out, captured.err
+    result = run_in_process(*args)
+    return result.exit_code, result.stdout, result.stderr
 
 
 def write_csv(path: Path, speed, force, header="speed,force", comment: str | None = None) -> Path:
@@ -42,10 +41,10 @@ def paper_tow(n=30, seed=0):
 # ------------------------------------------------------------------------------------------------ tow tank
 
 
-def test_json_reports_both_fits_as_the_core_computes_them(tmp_path, capsys):
+def test_json_reports_both_fits_as_the_core_computes_them(tmp_path):
     u, x = paper_tow()
     data = write_csv(tmp_path / "tow.csv", u, x, comment="tow tank, 2026-05-02")
-    code, stdout, stderr = cli(capsys, "calibrate", "drag", str(data), "--axis", "surge", "--json")
+    code, stdout, stderr = cli("calibrate", "drag", str(data), "--axis", "surge", "--json")
     assert code == 0, stderr
     report = json.loads(stdout)
     assert report["n"] == len(u) and report["axis"] == "surge" and report["mirrored"] == 0
@@ -61,13 +60,13 @@ def test_json_reports_both_fits_as_the_core_computes_them(tmp_path, capsys):
     assert set(report["r2"]) == {"free", "physical"} and report["r2"]["free"] > report["r2"]["physical"] > 0.99
 
 
-def test_table_plot_and_named_columns_for_yaw(tmp_path, capsys):
+def test_table_plot_and_named_columns_for_yaw(tmp_path):
     rng = np.random.default_rng(1)
     r = np.linspace(-0.8, 0.8, 24)
     moment = 5.0 * r + rng.normal(0, 0.05, r.size)
     data = write_csv(tmp_path / "spin.csv", r, moment, header="rate,moment")
     png = tmp_path / "fit.png"
-    code, stdout, stderr = cli(capsys, "calibrate", "drag", str(data), "--axis", "yaw", "--speed-col", "rate",
+    code, stdout, stderr = cli("calibrate", "drag", str(data), "--axis", "yaw", "--speed-col", "rate",
                                "--force-col", "moment", "--plot", str(png))
     assert code == 0, stderr
     assert "N_r" in stdout and "N·m·s/rad" in stdout and "mirrored" in stdout and "no |r|r term" in stdout
@@ -95,7 +94,7 @@ def diff_lines(before: str, after: str) -> tuple[list[tuple[str, str]], list[str
     ("usna-tank", "sway", ("Y_v", "Y_vv")),  # Y_vv missing from [drag]: added
     ("usna-sim", "yaw", ("N_r",)),  # yaw has only the linear term
 ])
-def test_write_profile_changes_only_that_axis(tmp_path, capsys, profile, axis, keys):
+def test_write_profile_changes_only_that_axis(tmp_path, profile, axis, keys):
     path = tmp_path / f"{profile}.toml"
     original = (PROFILES_DIR / f"{profile}.toml").read_text()
     path.write_text(original)
@@ -103,7 +102,7 @@ def test_write_profile_changes_only_that_axis(tmp_path, capsys, profile, axis, k
     u = np.linspace(-1.2, 1.5, 40)
     force = 6.0 * u + 30.0 * np.abs(u) * u + rng.normal(0, 0.3, u.size)
     data = write_csv(tmp_path / "tow.csv", u, force)
-    code, stdout, stderr = cli(capsys, "calibrate", "drag", str(data), "--axis", axis, "--write-profile", str(path),
+    code, stdout, stderr = cli("calibrate", "drag", str(data), "--axis", axis, "--write-profile", str(path),
                                "--margin", "0.25", "--json")
     assert code == 0, stderr
     written = json.loads(stdout)["profile"]
@@ -127,12 +126,12 @@ def test_write_profile_changes_only_that_axis(tmp_path, capsys, profile, axis, k
     assert written["drag"][keys[0]] == pytest.approx(fit.linear, rel=1e-5)
 
 
-def test_write_profile_keeps_crlf_and_refuses_what_it_cannot_edit_in_place(tmp_path, capsys):
+def test_write_profile_keeps_crlf_and_refuses_what_it_cannot_edit_in_place(tmp_path):
     u, x = paper_tow()
     data = write_csv(tmp_path / "tow.csv", u, x)
     crlf = tmp_path / "crlf.toml"
     crlf.write_bytes((PROFILES_DIR / "usna-tank.toml").read_bytes().replace(b"\n", b"\r\n"))
-    code, _, stderr = cli(capsys, "calibrate", "drag", str(data), "--write-profile", str(crlf))
+    code, _, stderr = cli("calibrate", "drag", str(data), "--write-profile", str(crlf))
     assert code == 0, stderr
     raw = crlf.read_bytes()
     assert raw.count(b"\r\n") == raw.count(b"\n")  # the added X_uu line too
@@ -145,7 +144,7 @@ def test_write_profile_keeps_crlf_and_refuses_what_it_cannot_edit_in_place(tmp_p
                       + text[end:])
     load_profile(inline)  # a valid profile, only not laid out one key per line
     before = inline.read_bytes()
-    code, _, stderr = cli(capsys, "calibrate", "drag", str(data), "--write-profile", str(inline))
+    code, _, stderr = cli("calibrate", "drag", str(data), "--write-profile", str(inline))
     assert code == 2 and stderr.startswith("error:") and "no table 'drag'" in stderr and "Traceback" not in stderr
     assert inline.read_bytes() == before
 
@@ -168,7 +167,7 @@ CSV_CASES = [
 
 
 @pytest.mark.parametrize("case, content, message", CSV_CASES, ids=[c[0] for c in CSV_CASES])
-def test_broken_csv_is_one_clear_error(tmp_path, capsys, case, content, message):
+def test_broken_csv_is_one_clear_error(tmp_path, case, content, message):
     path = tmp_path / "data.csv"
     if content == "folder":
         path.mkdir()
@@ -176,18 +175,18 @@ def test_broken_csv_is_one_clear_error(tmp_path, capsys, case, content, message)
         path.write_bytes(content)
     elif content is not None:
         path.write_text(content)
-    code, stdout, stderr = cli(capsys, "calibrate", "drag", str(path))
+    code, stdout, stderr = cli("calibrate", "drag", str(path))
     assert code == 2
     assert stderr.startswith("error: ") and message in stderr, stderr
     assert str(path) in stderr and len(stderr.strip().splitlines()) <= 2 and stdout == ""
 
 
-def test_bad_arguments_exit_2(tmp_path, capsys):
+def test_bad_arguments_exit_2(tmp_path):
     u, x = paper_tow()
     data = write_csv(tmp_path / "tow.csv", u, x)
     for args in ((), (str(data), "--axis", "heave"), (str(data), "--margin", "-0.1"),
                  (str(data), "--from-log", "run.mcap"), ("--from-log", "run.mcap", "--write-profile", "p.toml")):
-        code, _, stderr = cli(capsys, "calibrate", "drag", *args)
+        code, _, stderr = cli("calibrate", "drag", *args)
         assert code == 2, args
         assert "Traceback" not in stderr
 
@@ -233,12 +232,12 @@ def test_from_log_reports_coefficients_beside_the_profile_and_the_final_estimate
         assert c["status"] != "identified" or c["rel_se"] <= 0.1
 
 
-def test_from_log_linear_only_finds_the_mock_vessels_sway_drag(mock_recording, capsys):
-    code, stdout, stderr = cli(capsys, "calibrate", "drag", "--from-log", str(mock_recording), "--coefficients",
+def test_from_log_linear_only_finds_the_mock_vessels_sway_drag(mock_recording):
+    code, stdout, stderr = cli("calibrate", "drag", "--from-log", str(mock_recording), "--coefficients",
                                "X_u,Y_v,N_r")
     assert code == 0, stderr
     assert "thruster lag of 0.2 s" in stdout and "fixed" in stdout
-    code, stdout, stderr = cli(capsys, "calibrate", "drag", "--from-log", str(mock_recording), "--coefficients",
+    code, stdout, stderr = cli("calibrate", "drag", "--from-log", str(mock_recording), "--coefficients",
                                "X_u,Y_v,N_r", "--json")
     report = json.loads(stdout)
     assert [name for name, c in report["coefficients"].items() if c["status"] == "fixed"] == \
@@ -248,11 +247,11 @@ def test_from_log_linear_only_finds_the_mock_vessels_sway_drag(mock_recording, c
     assert y_v["estimate"] == pytest.approx(1.521, rel=0.25)
 
 
-def test_from_log_salvages_a_truncated_recording(mock_recording, tmp_path, capsys):
+def test_from_log_salvages_a_truncated_recording(mock_recording, tmp_path):
     cut = tmp_path / "cut.mcap"
     raw = mock_recording.read_bytes()
     cut.write_bytes(raw[: int(len(raw) * 0.7)])
-    code, stdout, stderr = cli(capsys, "calibrate", "drag", "--from-log", str(cut), "--json")
+    code, stdout, stderr = cli("calibrate", "drag", "--from-log", str(cut), "--json")
     assert code == 0, stderr
     report = json.loads(stdout)
     assert "not complete" in report["warnings"][0] and "truncated" in stderr
@@ -265,18 +264,18 @@ def test_from_log_salvages_a_truncated_recording(mock_recording, tmp_path, capsy
     (b"\x89MCAP0\r", "cut short inside the MCAP magic"),
     (None, "no such file"),
 ])
-def test_from_log_refuses_what_is_not_a_recording(tmp_path, capsys, content, message):
+def test_from_log_refuses_what_is_not_a_recording(tmp_path, content, message):
     path = tmp_path / "run.mcap"
     if content is not None:
         path.write_bytes(content)
-    code, stdout, stderr = cli(capsys, "calibrate", "drag", "--from-log", str(path))
+    code, stdout, stderr = cli("calibrate", "drag", "--from-log", str(path))
     assert code == 2 and stdout == ""
     assert stderr.startswith("error: ") and message in stderr and "Traceback" not in stderr
 
 
-def test_from_log_of_a_recording_cut_before_any_command(mock_recording, tmp_path, capsys):
+def test_from_log_of_a_recording_cut_before_any_command(mock_recording, tmp_path):
     cut = tmp_path / "early.mcap"
     cut.write_bytes(mock_recording.read_bytes()[:6000])
-    code, stdout, stderr = cli(capsys, "calibrate", "drag", "--from-log", str(cut))
+    code, stdout, stderr = cli("calibrate", "drag", "--from-log", str(cut))
     assert code == 2 and stdout == "" and "Traceback" not in stderr
     assert stderr.startswith("error: ") and str(cut) in stderr

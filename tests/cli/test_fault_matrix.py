@@ -6,6 +6,10 @@ the events and the plans. A fault that makes the inputs unusable must zero every
 cycle after the input's age limit passes, keep it zero while the input is bad, and resume within a few cycles
 of good input; each fault leaves an event where it starts and where it ends. Faults are spread over a few runs
 (several per run, apart in time) to keep the suite short.
+
+The runs are lockstep at ``--speed max`` (deterministic whatever else the machine does), except the two
+that stop the loop's process to starve or stall it: those test real-time behaviour, so they run on the wall
+clock (``realtime``).
 """
 
 from __future__ import annotations
@@ -25,8 +29,10 @@ import pytest
 from asvops.recording import topics as T
 from asvops.recording.reader import open_recording
 
+from _helpers import wait_until
+
 ROOT = Path(__file__).resolve().parents[2]
-SPEED = 5.0
+SPEED = 5.0  # the wall-clock runs: vessel time K× the wall
 FROZEN_S = 2.0
 
 
@@ -50,15 +56,22 @@ def hold_mission(tmp: Path, profile: Path, hold_s: float, name: str = "matrix") 
     return path
 
 
-def run(tmp: Path, mission: Path, *faults: str, speed: float = SPEED, during=None, timeout: float = 300):
+def run(tmp: Path, mission: Path, *faults: str, speed: float | str = "max", clock: str = "lockstep", during=None,
+        timeout: float = 300):
     """Run the mission on the mock with these faults; ``during(proc)`` runs while it does. Returns
     (exit code, summary, recording)."""
     logs = tmp / "logs"
-    cmd = [sys.executable, "-m", "asvops", "run", "mission", str(mission), "--mock", "--speed", repr(speed),
+    cmd = [sys.executable, "-m", "asvops", "run", "mission", str(mission), "--mock", "--speed", str(speed),
+           "--clock", clock,
            "--no-dashboard", "--json", "--log-dir", str(logs), *(f"--mock-arg=--fault={f}" for f in faults)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     if during is not None:
-        during(proc)
+        try:
+            during(proc)
+        except BaseException:
+            proc.kill()
+            proc.communicate()
+            raise
     stdout, stderr = proc.communicate(timeout=timeout)
     assert "Traceback" not in stderr, stderr
     (path,) = logs.glob("*.mcap")
@@ -226,25 +239,25 @@ def test_a_lost_controller_that_is_needed_stops_the_vessel(tmp_path):
     assert rec.complete
 
 
+@pytest.mark.realtime
 def test_overruns_from_a_starved_loop_zero_thrust_and_it_recovers(tmp_path):
     """A CPU hog, made deterministic: the loop's process is stopped 30 ms of every 40 ms for 3 s."""
     mission = hold_mission(tmp_path, ROOT / "profiles" / "usna-tank.toml", 40.0)
 
     def starve(proc):
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:  # wait for the loop to run (its recording's second chunk)
+        def running() -> bool:  # the loop runs: its recording is past its second chunk
             files = list((tmp_path / "logs").glob("*.mcap")) if (tmp_path / "logs").exists() else []
-            if files and files[0].stat().st_size > 200_000:
-                break
-            time.sleep(0.1)
-        end = time.monotonic() + 3.0
+            return bool(files) and files[0].stat().st_size > 200_000
+
+        wait_until(running, timeout=120, interval=0.1, message="the run's recording to pass 200 kB")
+        end = time.monotonic() + 3.0  # then the stalls, paced on the wall clock: the thing under test
         while time.monotonic() < end:
             os.kill(proc.pid, signal.SIGSTOP)
             time.sleep(0.03)
             os.kill(proc.pid, signal.SIGCONT)
             time.sleep(0.01)
 
-    code, summary, rec, stderr = run(tmp_path, mission, speed=SPEED, during=starve)
+    code, summary, rec, stderr = run(tmp_path, mission, speed=SPEED, clock="wall", during=starve)
     assert code == 0, (summary["reason"], stderr[-2000:])
     assert summary["missed_cycles"] > 0
     ticks = Ticks(rec)
@@ -254,6 +267,7 @@ def test_overruns_from_a_starved_loop_zero_thrust_and_it_recovers(tmp_path):
     assert ticks.hold.get(ticks.t[-1]) is None  # recovered
 
 
+@pytest.mark.realtime
 def test_the_hub_watchdog_tripping_during_a_stall_is_recorded_and_survived(tmp_path):
     """The loop's process stopped for 0.6 s (3 s of vessel time at K = 5): the hub hears no frame for longer
     than its 1 s watchdog, stops the motors and says so; the loop holds on its stale inputs and carries on."""
@@ -272,7 +286,7 @@ def test_the_hub_watchdog_tripping_during_a_stall_is_recorded_and_survived(tmp_p
 
     logs = tmp_path / "logs"
     cmd = [sys.executable, "-m", "asvops", "run", "mission", str(mission), "--mock", "--speed", repr(SPEED),
-           "--wiring", "rabbit", "--no-dashboard", "--log-dir", str(logs)]
+           "--clock", "wall", "--wiring", "rabbit", "--no-dashboard", "--log-dir", str(logs)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     stall(proc)
     stdout, stderr = proc.communicate(timeout=300)
@@ -290,7 +304,7 @@ def test_the_hub_watchdog_tripping_during_a_stall_is_recorded_and_survived(tmp_p
 def test_a_motor_fault_reported_by_the_hub_leaves_those_thrusters_out(tmp_path):
     mission = hold_mission(tmp_path, ROOT / "profiles" / "usna-tank.toml", 30.0)
     logs = tmp_path / "logs"
-    cmd = [sys.executable, "-m", "asvops", "run", "mission", str(mission), "--mock", "--speed", repr(SPEED),
+    cmd = [sys.executable, "-m", "asvops", "run", "mission", str(mission), "--mock", "--speed", "max",
            "--wiring", "rabbit", "--no-dashboard", "--json", "--log-dir", str(logs),
            "--mock-arg=--fault=15:hub_motor_fault::12"]  # bits 2 and 3: P3, P4, which the rest can do without
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)

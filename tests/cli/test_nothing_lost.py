@@ -19,12 +19,14 @@ import pytest
 from asvops.recording import topics as T
 from asvops.recording.reader import open_recording
 
+from _helpers import wait_until
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def command(tmp: Path, speed: float, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed", repr(speed),
-            "--no-dashboard", "--log-dir", str(tmp / "logs"), *extra]
+def command(tmp: Path, speed: float | str, *extra: str, clock: str = "lockstep") -> list[str]:
+    return [sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed", str(speed),
+            "--clock", clock, "--no-dashboard", "--log-dir", str(tmp / "logs"), *extra]
 
 
 def wait_for_loop(proc: subprocess.Popen, timeout: float = 120.0) -> None:
@@ -39,9 +41,14 @@ def wait_for_loop(proc: subprocess.Popen, timeout: float = 120.0) -> None:
     raise AssertionError("the loop did not start")
 
 
-def io_log(path: Path) -> list[tuple[int, str, str, bytes]]:
+def io_log(path: Path, complete_lines_only: bool = False) -> list[tuple[int, str, str, bytes]]:
+    """The mock's io log as (ns, device, direction, bytes); while the mock still writes it, only its complete
+    lines (``complete_lines_only``)."""
     rows = []
-    for line in path.read_text().splitlines():
+    text = path.read_text() if path.exists() else ""
+    if complete_lines_only:
+        text = text[:text.rfind("\n") + 1]
+    for line in text.splitlines():
         ns, device, direction, data = line.split()
         rows.append((int(ns), device, direction, bytes.fromhex(data)))
     return rows
@@ -62,26 +69,39 @@ def last_commands(rows, after_ns: int | None = None) -> dict[tuple[str, str], tu
     return out
 
 
-@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_a_signal_zeroes_every_thruster_at_the_mock_within_a_cycle(tmp_path, sig, code):
+@pytest.mark.parametrize("sig,code,clock", [pytest.param(signal.SIGINT, 130, "wall", marks=pytest.mark.realtime),
+                                            pytest.param(signal.SIGTERM, 143, "wall", marks=pytest.mark.realtime),
+                                            (signal.SIGINT, 130, "lockstep")])
+def test_a_signal_zeroes_every_thruster_at_the_mock_within_a_cycle(tmp_path, sig, code, clock):
+    """On the wall clock (real time, ``realtime``) the zeros reach the mock within a cycle of the signal, by the
+    machine's monotonic clock; in lockstep the mock's io log is in virtual time, so there only the zeros and
+    the complete recording are judged."""
     io = tmp_path / "io.log"
-    proc = subprocess.Popen(command(tmp_path, 1.0, f"--mock-arg=--io-log={io}"), stdout=subprocess.PIPE,
+    proc = subprocess.Popen(command(tmp_path, 1.0, f"--mock-arg=--io-log={io}", clock=clock), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    wait_for_loop(proc)
-    time.sleep(2.0)  # on the way to the waypoint: thrusters on
+    try:
+        wait_for_loop(proc)
+        # on the way to the waypoint: thrusters on (the mock's io log says so, once its buffer reaches the file)
+        wait_until(lambda: any(v > 0 for v, _ in last_commands(io_log(io, complete_lines_only=True)).values()),
+                   timeout=60, interval=0.05, message="a thruster command above zero in the mock's io log")
+    except BaseException:
+        proc.kill()
+        proc.communicate()
+        raise
     sent_ns = time.monotonic_ns()
     proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == code and "Traceback" not in stderr, stderr
     rows = io_log(io)
-    before = last_commands([r for r in rows if r[0] < sent_ns])
-    assert any(v > 0 for v, _ in before.values()), "no thruster was on: the test proves nothing"
     after = last_commands(rows)
     assert set(after) == {(f"roboteq{i}", ch) for i in range(3) for ch in "AB"}
-    for key, (value, ns) in after.items():
-        assert value == 0, (key, value)
-        if before.get(key, (0, 0))[0] > 0:  # it had to change: within one cycle (0.1 s) of the signal
-            assert ns - sent_ns < 100e6, (key, (ns - sent_ns) / 1e6)
+    assert all(value == 0 for value, _ in after.values()), after
+    if clock == "wall":
+        before = last_commands([r for r in rows if r[0] < sent_ns])
+        assert any(v > 0 for v, _ in before.values()), "no thruster was on: the test proves nothing"
+        for key, (value, ns) in after.items():
+            if before.get(key, (0, 0))[0] > 0:  # it had to change: within one cycle (0.1 s) of the signal
+                assert ns - sent_ns < 100e6, (key, (ns - sent_ns) / 1e6)
     (path,) = (tmp_path / "logs").glob("*.mcap")
     rec = open_recording(path)
     assert rec.complete and rec.summary_message["exit_code"] == code
@@ -91,7 +111,8 @@ def killed_run(tmp: Path, seed: int) -> tuple[float, float, str]:
     """One run killed at a random moment of its loop; returns (seconds between the last recorded tick and the
     kill, in wall time; how long after the loop's start the kill came; the salvage note)."""
     speed = 5.0
-    proc = subprocess.Popen(command(tmp, speed), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(command(tmp, speed, clock="wall"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
     wait_for_loop(proc)
     delay = random.Random(seed).uniform(0.0, 2.5)
     time.sleep(delay)
@@ -108,6 +129,7 @@ def killed_run(tmp: Path, seed: int) -> tuple[float, float, str]:
     return killed_at - (epoch + t_last / speed), delay, rec.salvage_note
 
 
+@pytest.mark.realtime  # the flush is every second of wall time: the clock the loss is measured on
 def test_sigkill_at_random_moments_loses_at_most_about_a_second(tmp_path):
     with ThreadPoolExecutor(max_workers=3) as pool:  # a few at a time: the machine may have two cores
         results = list(pool.map(lambda i: killed_run(tmp_path / f"run{i}", i), range(20)))
@@ -123,7 +145,7 @@ def test_a_recording_that_cannot_be_written_stops_the_vessel_and_says_why(tmp_pa
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # fail the write instead of killing the process
         resource.setrlimit(resource.RLIMIT_FSIZE, (600_000, 600_000))
 
-    proc = subprocess.run(command(tmp_path, 5.0, "--json", f"--mock-arg=--io-log={io}"), capture_output=True,
+    proc = subprocess.run(command(tmp_path, "max", "--json", f"--mock-arg=--io-log={io}"), capture_output=True,
                           text=True, timeout=240, preexec_fn=limit)
     assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
     assert "Traceback" not in proc.stderr

@@ -17,9 +17,10 @@ from pathlib import Path
 import pytest
 from mcap.writer import Writer
 
-from asvops.cli import main
 from asvops.recording import topics as T
 from asvops.recording.reader import open_recording
+
+from _helpers import run_cli
 
 
 @pytest.fixture(scope="module")
@@ -35,12 +36,10 @@ def log_copy(log_path, tmp_path) -> Path:
     return dst
 
 
-def cli(capsys, *args: str) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(["replay", "log", *map(str, args)])
-    cap = capsys.readouterr()
-    code = exc.value.code
-    return (0 if code is None else code), cap.out, cap.err
+def cli(*args: str) -> tuple[int, str, str]:
+    """``asvops replay log ARGS`` in-process: (exit code, stdout, stderr)."""
+    result = run_cli("replay", "log", *args)
+    return result.exit_code, result.stdout, result.stderr
 
 
 def run(*args: str, **kw) -> subprocess.CompletedProcess:
@@ -50,8 +49,8 @@ def run(*args: str, **kw) -> subprocess.CompletedProcess:
 
 # --------------------------------------------------------------------------------------------------- summary
 
-def test_summary_json_has_the_promised_keys(capsys, log_path):
-    code, out, err = cli(capsys, log_path, "--json")
+def test_summary_json_has_the_promised_keys(log_path):
+    code, out, err = cli(log_path, "--json")
     assert code == 0, err
     d = json.loads(out)
     rec = open_recording(log_path)
@@ -67,8 +66,8 @@ def test_summary_json_has_the_promised_keys(capsys, log_path):
     assert "rerun" not in d
 
 
-def test_summary_for_people(capsys, log_path):
-    code, out, err = cli(capsys, log_path)
+def test_summary_for_people(log_path):
+    code, out, err = cli(log_path)
     assert code == 0, err
     for text in ("tank-setpoint", "usna-tank", "/loop/inputs", "tracking error", "max |error|", "GPS:",
                  "allocation time median", "faults:", "events (", "mission complete"):
@@ -87,14 +86,14 @@ def test_rerun_end_to_end_reproduces_the_commands_exactly(log_path):
     assert not list(log_path.parent.glob("*.rerun*.mcap"))  # nothing written without overrides or --out
 
 
-def test_rerun_text_says_it_reproduced(capsys, log_path):
-    code, out, err = cli(capsys, log_path, "--rerun")
+def test_rerun_text_says_it_reproduced(log_path):
+    code, out, err = cli(log_path, "--rerun")
     assert code == 0, err
     assert "reproduced exactly" in out and "commands unchanged" in out and "NOT simulated" in out
 
 
-def test_other_gains_change_the_commands_and_the_summary_says_so(capsys, log_copy):
-    code, out, err = cli(capsys, log_copy, "--set", "control.kp=[0.4,0.4,4]")
+def test_other_gains_change_the_commands_and_the_summary_says_so(log_copy):
+    code, out, err = cli(log_copy, "--set", "control.kp=[0.4,0.4,4]")
     assert code == 0, err
     assert "commands CHANGED on" in out and "largest change" in out
     assert "NOT simulated" in out and "set control.kp=[0.4,0.4,4]" in out
@@ -103,7 +102,7 @@ def test_other_gains_change_the_commands_and_the_summary_says_so(capsys, log_cop
     rec = open_recording(written)
     assert rec.complete and rec.metadata["mode"] == "rerun" and rec.topics()[T.MOTORS_COMMAND][1] > 100
 
-    code, out, err = cli(capsys, log_copy, "--set", "control.kp=[0.4,0.4,4]", "--json")  # never overwrites
+    code, out, err = cli(log_copy, "--set", "control.kp=[0.4,0.4,4]", "--json")  # never overwrites
     assert code == 0, err
     d = json.loads(out)
     assert d["rerun"]["out"] == str(log_copy.with_name("run.rerun-1.mcap"))
@@ -111,17 +110,17 @@ def test_other_gains_change_the_commands_and_the_summary_says_so(capsys, log_cop
     assert d["rerun"]["overrides"] == ["set control.kp=[0.4,0.4,4]"]
 
 
-def test_disable_and_allocator_overrides(capsys, log_copy, tmp_path):
+def test_disable_and_allocator_overrides(log_copy, tmp_path):
     target = tmp_path / "what-if.mcap"
     # usna-tank (configuration (35)) still spans R³ without its third pump, not without its first
-    code, out, err = cli(capsys, log_copy, "--disable", "thruster", "3", "--allocator", "bvls", "--out", target,
+    code, out, err = cli(log_copy, "--disable", "thruster", "3", "--allocator", "bvls", "--out", target,
                          "--json")
     assert code == 0, err
     d = json.loads(out)
     assert d["rerun"]["overrides"] == ["allocator bvls", "disabled thruster(s) P3"]
     commands = [m["commands"] for _, _, m in open_recording(target).messages([T.MOTORS_COMMAND])]
     assert commands and all(c[2] == 0 for c in commands) and max(map(max, commands)) > 0
-    code, _, err = cli(capsys, log_copy, "--rerun", "--out", target)  # an existing --out is refused
+    code, _, err = cli(log_copy, "--rerun", "--out", target)  # an existing --out is refused
     assert code == 2 and "error:" in err and str(target) in err
 
 
@@ -149,7 +148,7 @@ def _copy_with_profile(src: Path, dst: Path, change) -> None:
         w.finish()
 
 
-def test_a_rerun_that_does_not_reproduce_says_so_and_exits_1(capsys, log_path, tmp_path):
+def test_a_rerun_that_does_not_reproduce_says_so_and_exits_1(log_path, tmp_path):
     # the attachment says other gains than the run used: the unchanged rerun can no longer reproduce it
     def more_gain(text: str) -> str:
         changed = text.replace("kp = [0.5, 0.5, 0.5]", "kp = [0.6, 0.5, 0.5]")
@@ -158,11 +157,11 @@ def test_a_rerun_that_does_not_reproduce_says_so_and_exits_1(capsys, log_path, t
 
     edited = tmp_path / "edited.mcap"
     _copy_with_profile(log_path, edited, more_gain)
-    code, out, err = cli(capsys, edited, "--rerun")
+    code, out, err = cli(edited, "--rerun")
     assert code == 1 and "NOT reproduced" in err and "commands CHANGED" in out, err
-    code, out, err = cli(capsys, edited, "--rerun", "--json")
+    code, out, err = cli(edited, "--rerun", "--json")
     assert code == 1 and json.loads(out)["rerun"]["exact"] is False
-    code, out, err = cli(capsys, edited, "--json")  # the summary alone does not judge
+    code, out, err = cli(edited, "--json")  # the summary alone does not judge
     assert code == 0
 
 
@@ -177,8 +176,8 @@ def test_a_rerun_that_does_not_reproduce_says_so_and_exits_1(capsys, log_path, t
     (["--speed", "3"], "--speed"),
     (["--profile", "no-such-profile"], "no-such-profile"),
 ])
-def test_bad_overrides_are_one_clear_error(capsys, log_copy, args, hint):
-    code, out, err = cli(capsys, log_copy, *args)
+def test_bad_overrides_are_one_clear_error(log_copy, args, hint):
+    code, out, err = cli(log_copy, *args)
     assert code == 2 and hint in err and "Traceback" not in err, err
     assert not list(log_copy.parent.glob("*.rerun*.mcap"))
 
@@ -201,7 +200,7 @@ def _non_asvops(path: Path) -> None:
     ("folder", "folder"),
 ])
 @pytest.mark.parametrize("extra", [[], ["--rerun"], ["--json"]])
-def test_unreadable_files_are_one_clear_error(capsys, tmp_path, kind, expected, extra):
+def test_unreadable_files_are_one_clear_error(tmp_path, kind, expected, extra):
     path = tmp_path / "x.mcap"
     if kind == "empty":
         path.write_bytes(b"")
@@ -215,19 +214,19 @@ def test_unreadable_files_are_one_clear_error(capsys, tmp_path, kind, expected, 
         path.write_bytes(b"\x89MCAP0\r\n")
     elif kind == "folder":
         path.mkdir()
-    code, out, err = cli(capsys, path, *extra)
+    code, out, err = cli(path, *extra)
     assert code == 2 and err.startswith("error:") and expected in err, err
     assert "Traceback" not in err and out == ""
 
 
-def test_truncated_files_are_salvaged_with_a_warning(capsys, log_path, tmp_path):
+def test_truncated_files_are_salvaged_with_a_warning(log_path, tmp_path):
     data = log_path.read_bytes()
     ticks = []
     for frac in (0.002, 0.01, 0.3, 0.55, 0.8, 0.97):
         cut = tmp_path / f"cut-{frac}.mcap"
         cut.write_bytes(data[:int(len(data) * frac)])
         for extra in ([], ["--rerun"]):
-            code, out, err = cli(capsys, cut, "--json", *extra)
+            code, out, err = cli(cut, "--json", *extra)
             assert "Traceback" not in err
             if code == 2:  # cut before the loop ran (or before anything asvops): one clear error
                 assert err.count("error:") == 1 and out == "", err
@@ -245,9 +244,9 @@ def test_truncated_files_are_salvaged_with_a_warning(capsys, log_path, tmp_path)
 
 # ----------------------------------------------------------------------------------------- plots, CSV, ptys
 
-def test_plot_and_csv(capsys, log_path, tmp_path):
+def test_plot_and_csv(log_path, tmp_path):
     png, folder = tmp_path / "run.png", tmp_path / "csv"
-    code, out, err = cli(capsys, log_path, "--plot", png, "--export-csv", folder, "--json")
+    code, out, err = cli(log_path, "--plot", png, "--export-csv", folder, "--json")
     assert code == 0, err
     d = json.loads(out)
     assert d["plot"] == str(png) and png.read_bytes()[:4] == b"\x89PNG"

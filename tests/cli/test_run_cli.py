@@ -21,7 +21,7 @@ EVERY_TOPIC = {T.GPS_FIX, T.GPS_FIX_DETAIL, T.COMPASS_HEADING, T.STATE_ESTIMATE,
 
 def start(tmp_path: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock",
-                             "--speed", "5", "--no-dashboard", "--log-dir", str(tmp_path), *extra],
+                             "--speed", "max", "--no-dashboard", "--log-dir", str(tmp_path), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -85,7 +85,7 @@ def test_final_error_within_the_missions_tolerance(completed_run):
 
 
 def test_sigint_zeroes_every_thruster_and_closes_the_recording(tmp_path):
-    proc = start(tmp_path)
+    proc = start(tmp_path, "--speed", "2")  # paced, so the signal comes on the way to the waypoint
     deadline = time.monotonic() + 120
     seen = ""
     while time.monotonic() < deadline:

@@ -1,10 +1,9 @@
-"""Fixtures shared by the device tests: the real NMEA captures, ptys, a settable clock."""
+"""Fixtures shared by the device tests: the real NMEA captures, ptys, a settable clock (``wait_until`` is the
+suite's, in tests/conftest.py)."""
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
-from typing import Callable
 
 import pytest
 
@@ -57,18 +56,3 @@ class FakeClock:
 @pytest.fixture
 def fake_clock() -> FakeClock:
     return FakeClock()
-
-
-def _wait_until(predicate: Callable[[], bool], timeout: float = 3.0, interval: float = 0.005) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(interval)
-    return bool(predicate())
-
-
-@pytest.fixture
-def wait_until() -> Callable[..., bool]:
-    """``wait_until(predicate, timeout=3.0)``: poll until it holds; returns whether it did."""
-    return _wait_until

@@ -43,6 +43,8 @@ from asvops.devices.gps import GpsDriver
 from asvops.devices.nmea import Fix, Heading
 from asvops.devices.port import Received
 
+from _helpers import wait_until
+
 DECODED = {"GGA", "RMC", "VTG", "GST", "ZDA", "HDM", "HDT", "HDG"}
 POSITION = {"GGA", "RMC"}
 
@@ -119,13 +121,9 @@ def replay(capture: Capture, driver_cls, pty, seed: int) -> tuple[list[Received]
             while chunk:
                 chunk = chunk[os.write(pty.master, chunk) :]
             i += n
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:
-            c = driver.counts
-            if c["accepted"] + c["checksum"] >= expected_lines:
-                break
-            time.sleep(0.01)
-        time.sleep(0.05)  # nothing more should come
+        wait_until(lambda: driver.counts["accepted"] + driver.counts["checksum"] >= expected_lines, timeout=30,
+                   message=lambda: f"all {expected_lines} lines of {capture.name} to be read; counts {driver.counts}")
+        time.sleep(0.05)  # nothing more should come: a later surplus shows in the counts checked by the caller
         counts = driver.counts
     return [r for r in got if isinstance(r, Received)], counts
 

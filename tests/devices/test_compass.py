@@ -165,14 +165,14 @@ def test_headings_flow_and_commands_change_the_emulator(kvh, wait_until):
     compass.set_baudrate(9600)
     assert emulator.baudrate == 9600 and compass.settings.baudrate == 9600
 
+    compass.set_rate(600)  # 10 Hz, so that output going on would show within the wait below
     compass.set_output_format(1)  # not NMEA: output stops
     n = compass.counts["accepted"]
-    time.sleep(0.15)
-    assert compass.counts["accepted"] <= n + 1
+    time.sleep(0.5)  # nothing should come: the wait is the thing under test (5 headings if output went on)
+    assert compass.counts["accepted"] <= n + 1  # (one may have been on the line when the command went)
     compass.set_output_format(0)
-    compass.set_rate(600)
     n = compass.counts["accepted"]
-    assert wait_until(lambda: compass.counts["accepted"] >= n + 3, timeout=2.0)
+    assert wait_until(lambda: compass.counts["accepted"] >= n + 3)
 
 
 def test_calibration_sequence(kvh):
@@ -192,10 +192,12 @@ def test_calibration_sequence(kvh):
 def test_start_and_restart(kvh, wait_until):
     emulator, compass = kvh
     emulator.output_on = False
+    # answered by ">" or by a heading, and one sent before output stopped may still be on its way: the command
+    # reaches the emulator, but not necessarily before start_output() returns
     compass.start_output()
-    assert emulator.output_on
+    assert wait_until(lambda: emulator.output_on)
     compass.restart()
-    assert emulator.restarts == 1
+    assert wait_until(lambda: emulator.restarts == 1)
     assert wait_until(lambda: compass.latest() is not None)
 
 

@@ -185,8 +185,8 @@ def test_url_that_fails_then_succeeds(tmp_path, pty, wait_until):
     gps = GpsDriver(str(link), reconnect_interval=0.05, fail_fast=False)
     gps.start()
     try:
-        time.sleep(0.15)
-        assert not gps.connected and "cannot open" in gps.last_error
+        assert wait_until(lambda: "cannot open" in (gps.last_error or ""))
+        assert not gps.connected
         link.symlink_to(pty.path)
         assert wait_until(lambda: gps.connected)
         os.write(pty.master, GGA)

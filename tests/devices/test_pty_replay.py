@@ -17,6 +17,8 @@ from asvops.devices.nmea import NmeaReader
 from asvops.devices.pty_replay import PtyReplay
 from asvops.errors import DeviceError, InputError
 
+from _helpers import wait_until
+
 
 def random_stream(rng, n: int, t0: float = 0.0, span: float = 5.0, max_len: int = 60) -> list[tuple[float, bytes]]:
     times = np.sort(rng.uniform(t0, t0 + span, n))
@@ -79,11 +81,13 @@ class SyncReader:
         os.close(self.fd)
 
 
-def read_all(path: str, size: int, out: bytearray, use_pyserial: bool) -> None:
-    """A reader thread: pyserial or a plain fd, until ``size`` bytes arrived or 20 s passed."""
+def read_all(path: str, size: int, out: bytearray, use_pyserial: bool, opened: threading.Event) -> None:
+    """A reader thread: pyserial or a plain fd, until ``size`` bytes arrived or 20 s passed. ``opened`` is set
+    once the port is open (a port opened later than the replay's first bytes would see a fresh line)."""
     deadline = time.monotonic() + 20
     if use_pyserial:
         port = serial.serial_for_url(path, baudrate=4800, timeout=0.05)
+        opened.set()
         try:
             while len(out) < size and time.monotonic() < deadline:
                 out += port.read(4096)
@@ -91,6 +95,7 @@ def read_all(path: str, size: int, out: bytearray, use_pyserial: bool) -> None:
             port.close()
     else:
         fd = os.open(path, os.O_RDONLY | os.O_NOCTTY)
+        opened.set()
         try:
             while len(out) < size and time.monotonic() < deadline:
                 if select.select([fd], [], [], 0.05)[0]:
@@ -105,11 +110,13 @@ def test_bytes_come_back_exactly_and_in_order(seed):
     streams = {"gps": random_stream(rng, 300), "compass": random_stream(rng, 200), "roboteq0": random_stream(rng, 50)}
     with PtyReplay(streams, speed=math.inf) as replay:
         got = {name: bytearray() for name in streams}
-        threads = [threading.Thread(target=read_all, args=(replay.paths[n], replay.sizes[n], got[n], i % 2 == 0))
+        opened = {name: threading.Event() for name in streams}
+        threads = [threading.Thread(target=read_all, args=(replay.paths[n], replay.sizes[n], got[n], i % 2 == 0,
+                                                           opened[n]))
                    for i, n in enumerate(streams)]
         for th in threads:
             th.start()
-        time.sleep(0.2)  # let the readers open their ports (a port opened later would see a fresh line)
+        wait_until(lambda: all(e.is_set() for e in opened.values()), message="the readers to open their ports")
         replay.run()
         for th in threads:
             th.join(25)
@@ -232,9 +239,7 @@ def test_stop_and_close_from_another_thread_on_the_real_clock():
     replay = PtyReplay({"gps": stream})
     th = threading.Thread(target=replay.run, daemon=True)
     th.start()
-    deadline = time.monotonic() + 10
-    while replay.written["gps"] == 0 and time.monotonic() < deadline:  # running: the first chunk is out
-        time.sleep(0.005)
+    wait_until(lambda: replay.written["gps"] > 0, message="the replay to write its first chunk")  # running
     replay.close()
     th.join(10)
     assert not th.is_alive()
@@ -254,9 +259,8 @@ def test_what_readers_write_is_drained():
         writer.start()
         writer.join(20)
         assert not writer.is_alive(), "the reader's writes blocked"
-        deadline = time.monotonic() + 20
-        while replay.received["roboteq0"] < 200_000 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_until(lambda: replay.received["roboteq0"] >= 200_000, timeout=20,
+                   message=lambda: f"the replay to drain the reader's 200000 bytes (got {replay.received['roboteq0']})")
         assert replay.received["roboteq0"] == 200_000
         stop.set()
         th.join(10)
@@ -325,9 +329,10 @@ def test_replayed_gps_bytes_decode_to_the_recorded_sentences(mock_run):
     assert sum(d.message is not None for d in expected) > 100
     with PtyReplay({"gps": stream}, speed=math.inf) as replay:
         got = bytearray()
-        th = threading.Thread(target=read_all, args=(replay.paths["gps"], len(recorded), got, True))
+        opened = threading.Event()
+        th = threading.Thread(target=read_all, args=(replay.paths["gps"], len(recorded), got, True, opened))
         th.start()
-        time.sleep(0.2)
+        wait_until(opened.is_set, message="the reader to open its port")
         replay.run()
         th.join(25)
     assert bytes(got) == recorded

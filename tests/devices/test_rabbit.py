@@ -13,6 +13,8 @@ from asvops.devices.thrust_map import ThrustMap
 from asvops.errors import DeviceError, InputError, ShapeError
 from mock_devices.rabbit import RabbitHubEmulator, serve
 
+from _helpers import wait_until
+
 
 def xor_frame(body: str) -> bytes:
     """Independent of asvops.devices.nmea: $body*HH CR LF."""
@@ -34,15 +36,6 @@ def rig():
     for runner, hub in made:
         hub.close(stop_motors=False)
         runner.close()
-
-
-def wait_until(pred, timeout=1.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 def test_port_settings_default_115200_8n1(rig):
@@ -140,7 +133,7 @@ def test_bad_checksum_from_hub_is_counted_and_frame_lost(rig):
     emu, _, hub = rig()
     emu.faults.corrupt_checksum_next = 1
     hub.send([0] * 6)
-    assert wait_until(lambda: hub.status.lost == 1, 0.5)
+    assert wait_until(lambda: hub.status.lost == 1)
     s = hub.status
     assert s.bad_lines == 1 and s.acked == 0 and not s.responding
     hub.send([0] * 6)
@@ -158,14 +151,15 @@ def test_silent_hub_marks_not_responding_and_send_never_blocks(rig):
         worst = max(worst, time.perf_counter() - t)
         time.sleep(0.01)
     assert worst < 0.02  # no I/O in the caller: microseconds, with slack for a loaded machine
-    assert wait_until(lambda: not hub.status.responding and hub.status.lost >= 10, 0.5)
+    assert wait_until(lambda: not hub.status.responding and hub.status.lost >= 10)
 
 
 def test_hub_watchdog_trip_is_reported(rig):
     emu, _, hub = rig()
     seq = hub.send([300] * 6)
     assert wait_until(lambda: emu.applied_permille == (300,) * 6)
-    assert wait_until(lambda: hub.status.watchdog_trips == 1, 1.5)
+    assert wait_until(lambda: hub.status.watchdog_trips >= 1)
+    assert hub.status.watchdog_trips == 1
     assert emu.applied_permille == (0,) * 6
     wdt = [e for e in hub.events() if e.kind == "wdt"]
     assert len(wdt) == 1 and wdt[0].seq == seq

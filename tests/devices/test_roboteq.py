@@ -13,6 +13,8 @@ from asvops.devices.thrust_map import ThrustMap
 from asvops.errors import DeviceError, InputError, ShapeError
 from mock_devices.roboteq import AX3500Emulator, serve
 
+from _helpers import wait_until
+
 FAST = dict(reply_timeout=0.1, retry_backoff=0.1)  # generous: a loaded CI machine is slow to schedule
 
 
@@ -32,15 +34,6 @@ def rig():
     for runner, ctl in made:
         ctl.close(stop_motors=False)
         runner.close()
-
-
-def wait_until(pred, timeout=1.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 # ---- port settings (a pty ignores them, so assert what the driver asked for) ---------------------------------
@@ -214,11 +207,21 @@ def test_queries_are_parsed(rig):
 
 
 def test_no_command_for_a_second_trips_the_controller_watchdog(rig):
-    emu, _, ctl = rig()
+    emu, runner, ctl = rig()
+    sent = time.monotonic()  # before the command: the emulator's last byte came after this
     ctl.send("A", 0x40)
-    time.sleep(0.9)
-    assert emu.power["A"] == 0x40 and emu.watchdog_trips == 0  # not before the second is up
-    assert wait_until(lambda: emu.watchdog_trips >= 1, timeout=2.0)
+    seen = []  # (when, trips, power A), read under the emulator's lock
+
+    def tripped() -> bool:
+        with runner.lock:
+            seen.append((time.monotonic(), emu.watchdog_trips, emu.power["A"]))
+        return seen[-1][1] >= 1
+
+    wait_until(tripped, message="the AX3500's watchdog to trip after a second without a command")
+    # not before the second is up: seen tripped no sooner than 1 s after the command (a late look only makes
+    # this later), and until then still running the command
+    assert seen[-1][0] - sent > 1.0, seen[-1][0] - sent
+    assert all(power == 0x40 for _, trips, power in seen if trips == 0)
     assert emu.power["A"] == 0
     assert ctl.poll() >= 1
     assert ctl.status.watchdog_trips >= 1
@@ -230,11 +233,13 @@ def test_writer_keepalive_prevents_the_watchdog(rig):
     ctl.start()
     ctl.set("A", 0x40)
     ctl.set("B", 0x10)
-    time.sleep(1.5)
+    t0 = time.monotonic()
+    time.sleep(1.5)  # longer than the controller's 1 s watchdog: the thing under test
     assert emu.watchdog_trips == 0 and ctl.status.watchdog_trips == 0
     assert emu.power == {"A": 0x40, "B": 0x10}
     refreshes = [ln for ln in emu.lines if ln == b"!A40\r"]
-    assert 4 <= len(refreshes) <= 8  # every 0.25 s, not flooded
+    elapsed = time.monotonic() - t0  # >= 1.5 s, more on a busy machine
+    assert 4 <= len(refreshes) <= elapsed / 0.25 + 2, (len(refreshes), elapsed)  # every 0.25 s, not flooded
 
 
 def test_writer_latest_command_wins_and_set_never_blocks(rig):
@@ -252,9 +257,9 @@ def test_writer_latest_command_wins_and_set_never_blocks(rig):
         worst = max(worst, time.perf_counter() - t)
         time.sleep(0.004)
     assert worst < 0.02  # no I/O in the caller: microseconds, with slack for a loaded machine
-    assert wait_until(lambda: not ctl.responding, 0.5)
+    assert wait_until(lambda: not ctl.responding)
     emu.faults.silent = False
-    assert wait_until(lambda: ctl.responding and emu.power["B"] == 49, 1.0)
+    assert wait_until(lambda: ctl.responding and emu.power["B"] == 49)
 
 
 def test_stop_all_zeroes_both_channels(rig):
@@ -286,7 +291,7 @@ def test_writer_survives_an_unplugged_port(rig):
     ctl.set("A", 7)
     assert wait_until(lambda: emu.power["A"] == 7)
     runner.close()  # the other end goes away, like a USB adapter pulled out
-    assert wait_until(lambda: not ctl.responding, 1.0)
+    assert wait_until(lambda: not ctl.responding)
     assert ctl.running
 
 
@@ -329,7 +334,7 @@ def test_bank_reports_faulty_thrusters_of_a_dead_controller(bank):
     b, emus = bank
     emus[2].faults.silent = True
     b.command_counts([1, 2, 3, 4, 5, 6])
-    assert wait_until(lambda: b.faults() == (False, False, False, False, True, True), 1.0)
+    assert wait_until(lambda: b.faults() == (False, False, False, False, True, True))
     assert not b.stop_all(wait=0.1)
     assert [e.power[c] for e in emus[:2] for c in "AB"] == [0] * 4
 
@@ -416,8 +421,7 @@ def test_driver_counts_w_seen_before_an_echo():
     ctl = AX3500("loop://", **FAST)  # loopback: every byte comes straight back, like a perfect echo
     try:
         ctl.serial.write(b"W")
-        time.sleep(0.01)
-        assert ctl.poll() == 1
+        assert wait_until(lambda: ctl.serial.in_waiting) and ctl.poll() == 1
         with pytest.raises(DeviceError):  # the echo is perfect but no '+' ever comes
             ctl.send("A", 1)
         assert ctl.status.bad_echoes == 3 and ctl.status.watchdog_trips == 1

@@ -1,12 +1,12 @@
 """A tapped port hands every byte both ways to the tap, and is otherwise the port it wraps."""
 
-import time
-
 import serial
 
 from asvops.devices.port import TappedPort, tapped_opener
 from asvops.devices.gps import GpsDriver
 from asvops.devices.nmea import frame
+
+from _helpers import wait_until
 
 
 def test_tapped_loop_port_sees_both_directions():
@@ -38,8 +38,7 @@ def test_nmea_reader_taps_raw_bytes_including_garbage(pty):
     with gps:
         sentence = frame("GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,")
         os.write(pty.master, b"\x00\xffjunk\r\n" + sentence)
-        deadline = time.monotonic() + 2.0
-        while time.monotonic() < deadline and b"".join(b for _, b in seen).count(b"GPGGA") < 1:
-            time.sleep(0.01)
+        wait_until(lambda: b"".join(b for d, b in list(seen) if d == "rx").endswith(sentence),
+                   message="the whole sentence to reach the tap")
     raw = b"".join(b for d, b in seen if d == "rx")
     assert raw == b"\x00\xffjunk\r\n" + sentence

@@ -13,7 +13,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from collections import Counter
 from pathlib import Path
 
@@ -31,6 +30,8 @@ from asvops.geo import LocalFrame
 from asvops.profiles import load_profile
 from mock_devices.faults import parse_fault_spec
 from mock_devices.vessel import MockVessel, VesselOptions, compass_reading
+
+from _helpers import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 UTC0 = dt.datetime(2024, 6, 1, 12, 0, 0, tzinfo=dt.timezone.utc)
@@ -213,9 +214,8 @@ def test_constant_thrust_moves_the_gps_north_at_the_model_speed(make_vessel, wir
             sender.start()
             tau_cmd = np.array([66.5, 0, 0, 0, 0, 0])
             trips = lambda: v.hub.watchdog_trips  # noqa: E731
-        deadline = time.monotonic() + 5
-        while not np.allclose(v.applied_thrust(), tau_cmd) and time.monotonic() < deadline:
-            time.sleep(0.001)
+        wait_until(lambda: np.allclose(v.applied_thrust(), tau_cmd), interval=0.001,
+                   message=lambda: f"the command to reach the vessel's motors: {v.applied_thrust()} != {tau_cmd}")
         t0 = v.sim_time()
         trips0 = trips()
         assert v.wait_until(t0 + 14.0, timeout=10)
@@ -339,7 +339,7 @@ def test_compass_follows_a_turning_vessel(tmp_path, make_vessel):
             pairs.append((item.message.degrees, v.truth().compass_deg))
 
     with CompassDriver(v.paths()["compass"], on_receive=on_receive, queue_size=0):
-        v.wait_until(6.0, timeout=10)
+        assert v.wait_until(6.0, timeout=10)
     assert len(pairs) > 20
     turned = np.ptp(np.degrees(np.unwrap(np.radians([b for _, b in pairs]))))
     assert turned > 5.0
@@ -358,7 +358,7 @@ def test_gps_reports_position_speed_and_course_in_the_frame(tmp_path, make_vesse
     with v.lock:
         v.hub.commands = [1000, 0, 0, 0, 0, 0]  # M1 full ahead (the hub's watchdog is armed only by a frame)
     with GpsDriver(v.paths()["gps"]) as gps:
-        v.wait_until(6.0, timeout=5)
+        assert v.wait_until(6.0, timeout=5)
         fix = gps.latest().value
     truth = v.truth()
     n, e = v.frame.to_ned(fix.lat, fix.lon)
@@ -390,7 +390,7 @@ def test_gps_noise_default_per_profile():
 def test_gps_noise_has_the_rms_asked(make_vessel):
     v = make_vessel("usna-sim", gps_noise_m=0.5, gps_rate_hz=20.0, speed=20.0)
     with GpsDriver(v.paths()["gps"], queue_size=4096) as gps:
-        v.wait_until(12.0, timeout=5)
+        assert v.wait_until(12.0, timeout=5)
         items = [gps.queue.get_nowait() for _ in range(gps.queue.qsize())]
     fixes = [i.message for i in items if isinstance(i.message, Fix) and i.message.sentence == "GGA"]
     n, e = v.frame.to_ned([f.lat for f in fixes], [f.lon for f in fixes])
@@ -421,12 +421,8 @@ def mock_process(*args: str, **kw) -> subprocess.Popen:
 
 
 def wait_for_file(path: Path, timeout: float = 20.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if path.exists():
-            return json.loads(path.read_text())  # written atomically: never half a file
-        time.sleep(0.02)
-    raise AssertionError(f"{path} did not appear")
+    wait_until(path.exists, timeout=timeout, interval=0.02, message=f"{path} to appear")
+    return json.loads(path.read_text())  # written atomically: never half a file
 
 
 def test_process_writes_ports_file_and_links_and_cleans_up_on_sigterm(tmp_path):
@@ -435,7 +431,7 @@ def test_process_writes_ports_file_and_links_and_cleans_up_on_sigterm(tmp_path):
                         str(ports), "--link-dir", str(links), "--json", "--log", str(log))
     try:
         data = wait_for_file(ports)
-        assert set(data) == {"gps", "compass", "roboteq", "pid", "speed"} and data["pid"] == proc.pid
+        assert set(data) == {"gps", "compass", "roboteq", "pid", "speed", "devices"} and data["pid"] == proc.pid
         assert len(data["roboteq"]) == 3 and data["speed"] == 5.0
         printed = json.loads(proc.stdout.readline())
         assert printed == {k: data[k] for k in ("gps", "compass", "roboteq")}
@@ -464,7 +460,7 @@ def test_process_hub_wiring_and_sigint(tmp_path):
                         "--ports-file", str(ports), "--quiet")
     try:
         data = wait_for_file(ports)
-        assert set(data) == {"gps", "compass", "rabbit", "pid", "speed"}
+        assert set(data) == {"gps", "compass", "rabbit", "pid", "speed", "devices"}
         with RabbitHub(data["rabbit"], 6) as hub:
             assert hub.stop_all(wait=1.0)
     finally:
@@ -481,14 +477,16 @@ def test_process_exits_with_its_parent_and_after_its_duration(tmp_path):
     shell = subprocess.Popen(["sh", "-c", cmd], cwd=REPO)
     data = wait_for_file(ports, 20)
     assert shell.wait(20) == 0  # the parent is gone
-    deadline = time.monotonic() + 10
-    while ports.exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert not ports.exists()
+    wait_until(lambda: not ports.exists(), message="the orphaned mock to remove its ports file")
     status = Path(f"/proc/{data['pid']}/status")
-    while status.exists() and "zombie" not in status.read_text() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert not status.exists() or "zombie" in status.read_text()
+
+    def gone() -> bool:
+        try:
+            return "zombie" in status.read_text()
+        except FileNotFoundError:
+            return True
+
+    wait_until(gone, message=f"the orphaned mock (pid {data['pid']}) to exit")
     proc = mock_process("--mission", "paper-sim-move", "--speed", "50", "--duration", "20", "--quiet")
     assert proc.wait(20) == 0
 
@@ -631,7 +629,7 @@ def test_gps_jump_offsets_one_fix(make_vessel):
 def test_compass_freeze_repeats_the_last_heading(make_vessel):
     v = make_vessel("usna-sim", faults=["1:compass_freeze:1"], compass_noise_deg=2.0, compass_rate_hz=10.0)
     cap = Capture(v, v.paths()["compass"])
-    v.wait_until(3.0, timeout=10)
+    assert v.wait_until(3.0, timeout=10)
     cap.stop()
     values = [m.degrees for _, m in cap.decode()[0] if isinstance(m, Heading)]
     runs, n = [], 1
@@ -651,12 +649,12 @@ def test_compass_freeze_repeats_the_last_heading(make_vessel):
 def test_compass_silent_sends_and_answers_nothing(make_vessel):
     v = make_vessel("usna-sim", faults=["1:compass_silent:1"], speed=2.0, compass_rate_hz=10.0)
     cap = Capture(v, v.paths()["compass"])
-    v.wait_until(1.2, timeout=5)
+    assert v.wait_until(1.2, timeout=5)
     cap.write(b"=i,d\r")
     written_at = v.sim_time()
-    v.wait_until(2.2, timeout=5)
+    assert v.wait_until(2.2, timeout=5)
     cap.write(b"=r,600\r")
-    v.wait_until(2.6, timeout=5)
+    assert v.wait_until(2.6, timeout=5)
     cap.stop()
     arrivals = [t for t, _ in cap.chunks]
     assert max(b - a for a, b in zip(arrivals, arrivals[1:])) > 0.8
@@ -675,14 +673,14 @@ def test_port_close_and_a_new_pty_behind_the_same_link(make_vessel, tmp_path):
     try:
         with GpsDriver(str(links / "gps"), reconnect_interval=0.05) as gps:
             assert gps.wait_for(lambda: gps.latest() is not None, 3.0)
-            v.wait_until(1.3, timeout=5)
+            assert v.wait_until(1.3, timeout=5)
             assert not (links / "gps").exists()  # unplugged: the stable name is gone, as with udev
             assert select.select([holder], [], [], 0)[0]
             try:  # reads on the old path fail: end of file (or EIO), as for an unplugged adapter
                 assert os.read(holder, 100) == b""
             except OSError:
                 pass
-            v.wait_until(3.4, timeout=5)
+            assert v.wait_until(3.4, timeout=5)
             new = v.paths()["gps"]
             assert new != old and os.readlink(links / "gps") == new
             assert json.loads(ports.read_text())["gps"] == new
@@ -700,14 +698,14 @@ def test_motor_reject_answers_minus(make_vessel):
     paths = v.paths()["roboteq"]
     with AX3500(paths[1], reply_timeout=0.1, retries=0) as ctl, AX3500(paths[0], reply_timeout=0.1) as other:
         ctl.send("A", 0x10)
-        v.wait_until(1.2, timeout=5)
+        assert v.wait_until(1.2, timeout=5)
         with pytest.raises(DeviceError, match="not acknowledged"):
             ctl.send("A", 0x20)
         assert ctl.status.rejects == 1 and ctl.responding  # it echoed, then '-'
         assert v.roboteq[1].power["A"] != 0x20  # not applied (0x10, or 0 if its watchdog tripped meanwhile)
         other.send("B", 0x30)  # the other controllers are fine
         assert v.roboteq[0].power["B"] == 0x30
-        v.wait_until(3.1, timeout=5)
+        assert v.wait_until(3.1, timeout=5)
         ctl.send("A", 0x20)
         assert v.roboteq[1].power["A"] == 0x20
     assert b"!A20\r-\r" in bytes(v.devices["roboteq1"].tx)
@@ -718,11 +716,11 @@ def test_motor_silent_stops_echoing(make_vessel):
     v = make_vessel("usna-sim", faults=["1:motor_silent:2:0"], speed=2.0)
     with AX3500(v.paths()["roboteq"][0], reply_timeout=0.05, retries=0) as ctl:
         ctl.send("A", 1)
-        v.wait_until(1.2, timeout=5)
+        assert v.wait_until(1.2, timeout=5)
         with pytest.raises(DeviceError):
             ctl.send("A", 2)
         assert not ctl.responding and ctl.status.timeouts == 1
-        v.wait_until(3.1, timeout=5)
+        assert v.wait_until(3.1, timeout=5)
         ctl.send("A", 3)
         assert ctl.responding and v.roboteq[0].power["A"] == 3
 
@@ -744,10 +742,10 @@ def test_hub_motor_fault_bits(make_vessel):
     with RabbitHub(v.paths()["rabbit"], 6) as hub:
         sender = hub_sender(hub, [500] * 6, stop)
         try:
-            v.wait_until(2.2, timeout=5)
+            assert v.wait_until(2.2, timeout=5)
             assert hub.status.fault_bits == 5 and hub.status.faulty == (True, False, True, False, False, False)
             assert v.applied_thrust() == pytest.approx([0, 12.5, 0, 12.5, 12.5, 12.5])
-            v.wait_until(4.6, timeout=5)
+            assert v.wait_until(4.6, timeout=5)
             assert hub.status.fault_bits == 0
             assert v.applied_thrust() == pytest.approx([12.5] * 6)
         finally:
@@ -760,18 +758,18 @@ def test_hub_silent(make_vessel):
     v = make_vessel("usna-sim", wiring="rabbit", faults=["1:hub_silent:2"], speed=2.0)
     with RabbitHub(v.paths()["rabbit"], 6) as hub:
         assert hub.stop_all(wait=0.5)
-        v.wait_until(1.1, timeout=5)
+        assert v.wait_until(1.1, timeout=5)
         assert not hub.stop_all(wait=0.2)
-        v.wait_until(3.1, timeout=5)
+        assert v.wait_until(3.1, timeout=5)
         assert hub.stop_all(wait=0.5)
 
 
 def test_inject_while_running(make_vessel):
     v = make_vessel("usna-sim", speed=10.0, gps_rate_hz=10.0)
     cap = Capture(v, v.paths()["gps"])
-    v.wait_until(0.5, timeout=5)
+    assert v.wait_until(0.5, timeout=5)
     f = v.inject("gps_dropout", duration_s=1.0)
-    v.wait_until(f.end_s + 0.5, timeout=5)
+    assert v.wait_until(f.end_s + 0.5, timeout=5)
     cap.stop()
     times = [seconds(x.time) for x in gps_fixes(cap.decode()[0])]
     assert not [t for t in times if f.at_s + 0.05 <= t < f.end_s - 0.05]

@@ -128,6 +128,7 @@ def examples(t_ns: int = 1_700_000_000_123_456_789, t: float = 12.5) -> dict[str
                                            [(t - 0.01, 0.25)]),
         "asvops.Summary": T.run_summary(61.5, "mission complete", 0, {"ticks": 3075, "overruns": 0}),
         "asvops.Plan": T.plan(12.5, [1.0, -2.0, 0.5], "feasible", 38.99, -76.45, "magnetic", -11.0, 215.1),
+        "asvops.MockTruth": T.mock_truth(t, [1.0, -2.0, 0.5], [0.3, 0.0, -0.01]),
     }
 
 

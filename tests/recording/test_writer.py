@@ -1,6 +1,8 @@
 """The recorder: round trip on every topic, durability under SIGKILL, write failures, stalls, log-folder safety."""
 
+import contextlib
 import errno
+import gc
 import json
 import os
 import random
@@ -21,6 +23,8 @@ from jsonschema import Draft202012Validator
 from asvops.errors import RecordingError
 from asvops.recording import Recorder, open_in_log_dir, open_recording, run_file_name
 from asvops.recording import topics as T
+
+from _helpers import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 T0 = 1_700_000_000_000_000_000
@@ -152,8 +156,18 @@ def test_live_file_is_readable_after_one_flush_interval(tmp_path):
     try:
         for i in range(100):
             rec.write(T.LOOP_TIMING, T0 + i, T.loop_timing(i, i, i, 0, 0, False))
-        time.sleep(0.5)
-        live = open_recording(path)
+        written = time.monotonic()
+
+        def all_readable():
+            try:
+                live = open_recording(path)
+                return live if live.message_count >= 100 else None
+            except RecordingError:  # nothing flushed yet: not a recording so far
+                return None
+
+        live = wait_until(all_readable, message="the 100 messages to be readable from the live file")
+        # within a few flush intervals (0.2 s), well before the default interval of 1 s, even on a busy machine
+        assert time.monotonic() - written < 0.8, time.monotonic() - written
         assert live.truncated and not live.complete
         assert [m["tick"] for _, _, m in live.messages()] == list(range(100))
         assert live.metadata["mission"] == "square"
@@ -164,6 +178,20 @@ def test_live_file_is_readable_after_one_flush_interval(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ failures
+
+@contextlib.contextmanager
+def no_gc_pauses():
+    """While write() is timed: a full collection of a long test session's heap takes ~0.1 s, several times that
+    on a busy machine, and is not the recorder blocking."""
+    enabled = gc.isenabled()
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
 
 class FullDisk:
     """A file that takes ``limit`` bytes and then fails like a full disk (a short write, then ENOSPC)."""
@@ -194,18 +222,19 @@ def test_write_failure_is_reported_not_raised(tmp_path):
     deadline = time.monotonic() + 10
     i = 0
     worst = 0.0
-    while not rec.failed and time.monotonic() < deadline:
+    with no_gc_pauses():
+        while not rec.failed and time.monotonic() < deadline:
+            t = time.perf_counter()
+            rec.write(T.LOOP_TIMING, T0 + i, T.loop_timing(i, i, i, 0, 0, False))
+            worst = max(worst, time.perf_counter() - t)
+            i += 1
+            if i % 50 == 0:
+                time.sleep(0.01)
+        assert rec.failed and "No space left on device" in rec.error
         t = time.perf_counter()
-        rec.write(T.LOOP_TIMING, T0 + i, T.loop_timing(i, i, i, 0, 0, False))
-        worst = max(worst, time.perf_counter() - t)
-        i += 1
-        if i % 50 == 0:
-            time.sleep(0.01)
-    assert rec.failed and "No space left on device" in rec.error
-    t = time.perf_counter()
-    for _ in range(1000):
-        assert rec.write(T.LOOP_TIMING, T0, T.loop_timing(0, 0, 0, 0, 0, False)) is False
-    assert time.perf_counter() - t < 0.1 and worst < 0.05
+        for _ in range(1000):
+            assert rec.write(T.LOOP_TIMING, T0, T.loop_timing(0, 0, 0, 0, 0, False)) is False
+        assert time.perf_counter() - t < 0.1 and worst < 0.05
     assert rec.dropped >= 1000
     rec.close(T.run_summary(1.0, "recording failed", 2))  # must not raise
     rec.close()
@@ -263,15 +292,14 @@ def test_write_never_blocks_on_a_stalled_disk_and_drops_are_counted(tmp_path):
     rec = Recorder(disk, metadata=META, queue_size=200, flush_interval_s=0.05, fsync=False, chunked=False)
     disk.go.clear()
     rec.write(T.LOOP_TIMING, T0, T.loop_timing(0, 0, 0, 0, 0, False))
-    deadline = time.monotonic() + 5
-    while disk.stalls == 0 and time.monotonic() < deadline:  # the writer thread is now stuck in write()
-        time.sleep(0.001)
+    wait_until(lambda: disk.stalls > 0, message="the writer thread to be stuck in write()")
     assert disk.stalls == 1
     times = []
-    for i in range(1, 2000):
-        t = time.perf_counter()
-        rec.write(T.LOOP_TIMING, T0 + i, T.loop_timing(i, i, i, 0, 0, False))
-        times.append(time.perf_counter() - t)
+    with no_gc_pauses():
+        for i in range(1, 2000):
+            t = time.perf_counter()
+            rec.write(T.LOOP_TIMING, T0 + i, T.loop_timing(i, i, i, 0, 0, False))
+            times.append(time.perf_counter() - t)
     assert max(times) < 0.05, max(times)
     assert sorted(times)[len(times) // 2] < 1e-4
     assert rec.dropped == 2000 - 1 - 200
