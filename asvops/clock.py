@@ -109,13 +109,6 @@ class WallClock:
     def settle(self) -> None:
         """Nothing to wait for: on the wall clock the other threads run when they run."""
 
-    def wait_until(self, t: float, stop: threading.Event) -> bool:
-        """Sleep until clock time ``t`` or until ``stop`` is set (True when stopped)."""
-        left = self.wall(t - self.now())
-        if left <= 0:
-            return stop.is_set()
-        return stop.wait(left)
-
 
 #: The drivers' clock on the water: ``time.monotonic`` itself.
 MONOTONIC = WallClock(origin=False)

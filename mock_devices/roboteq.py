@@ -11,8 +11,8 @@
 - Watchdog: with no character received for more than ``watchdog_s`` both motors go to zero and ``W`` is sent,
   then once every ``watchdog_s`` until a character arrives.
 
-Fault hooks (:class:`AX3500Faults`, mutable while running): ``silent`` (no echo, nothing processed: off or
-broken), ``reject_all`` (echo, then ``-`` to everything), ``reject_next`` / ``corrupt_echo_next`` (the next N
+Fault hooks (:class:`AX3500Faults`, mutable while running): ``silent`` (a dead serial line: no echo, nothing
+processed, and the watchdog stops the motors 1 s after the last character, without a ``W`` anyone hears), ``reject_all`` (echo, then ``-`` to everything), ``reject_next`` / ``corrupt_echo_next`` (the next N
 commands are answered ``-`` / have their echoed CR corrupted on the way back, though the controller
 applies them and answers ``+``).
 
@@ -173,7 +173,12 @@ class AX3500Emulator:
     def tick(self, now: float) -> bytes:
         if not self._booted:
             self.boot(now)
-        if not (self.serial_mode and self.watchdog_armed) or self.faults.silent:
+        if self.faults.silent:
+            # its serial line is dead both ways: nothing arrives, so its watchdog stops the motors, unheard
+            if self.serial_mode and self.watchdog_armed and now - self._last_rx > self.watchdog_s:
+                self.power = {"A": 0, "B": 0}
+            return b""
+        if not (self.serial_mode and self.watchdog_armed):
             return b""
         if self._next_w is None:
             if now - self._last_rx <= self.watchdog_s:

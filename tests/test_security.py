@@ -385,6 +385,9 @@ def test_run_mission_puts_a_hostile_named_recording_inside_the_log_folder(tmp_pa
         def ports(self):
             return {"gps": "/dev/null", "compass": "/dev/null", "roboteq": ["/dev/null"]}
 
+        def clock(self, paths):
+            return None
+
         def close(self):
             pass
 

@@ -5,12 +5,13 @@ import math
 import numpy as np
 import pytest
 
-from asvops.runtime.clock import LoopClock, PhaseAligner
+from asvops.clock import WallClock
+from asvops.runtime.clock import PhaseAligner
 
 
 def test_loop_clock_scales_and_maps_back_to_monotonic():
     now = [100.0]
-    clock = LoopClock(4.0, monotonic=lambda: now[0])
+    clock = WallClock(4.0, monotonic=lambda: now[0])
     now[0] = 102.5
     assert clock.now() == pytest.approx(10.0)
     assert clock.to_monotonic(clock.now()) == pytest.approx(102.5)
