@@ -156,3 +156,15 @@ def test_runner_serves_over_a_pty():
             assert bytes(runner.rx) == b"!A7F\r"
         finally:
             os.close(fd)
+
+
+def test_a_silent_controller_stops_its_motors_after_its_watchdog_time_without_a_word():
+    """A dead serial line: nothing arrives, so the controller's 1 s watchdog stops the motors; its 'W' cannot be
+    heard either."""
+    emu = AX3500Emulator()
+    emu.boot(0.0)
+    assert emu.feed(b"!A40\r", 0.1) == b"!A40\r+\r" and emu.applied("A") == pytest.approx(0x40 / 127)
+    emu.faults.silent = True
+    assert emu.feed(b"!A50\r", 0.5) == b"" and emu.applied("A") == pytest.approx(0x40 / 127)
+    assert emu.tick(1.05) == b"" and emu.applied("A") == pytest.approx(0x40 / 127)  # 0.95 s since the last byte
+    assert emu.tick(1.15) == b"" and emu.applied("A") == 0.0
