@@ -198,7 +198,7 @@ def mission(
     from asvops.recording.writer import log_folder, open_in_log_dir, run_file_name
 
     log_folder(log_dir)  # a log folder that cannot be is refused before anything starts
-    vessel = None
+    vessel = virtual = None
     try:
         if mock:
             vessel = MockVessel(str(prof.source), str(m.source), pace, wiring, list(mock_arg), lockstep=lockstep)
@@ -249,6 +249,8 @@ def mission(
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
     finally:
+        if virtual is not None:
+            virtual.link.close()  # the vessel sees the channel close and stops
         if vessel is not None:
             vessel.close()
     report = summary.__dict__

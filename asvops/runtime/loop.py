@@ -22,7 +22,6 @@ import logging
 import math
 import queue
 import sys
-import threading
 import time
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
@@ -49,7 +48,7 @@ from asvops.runtime.clock import PhaseAligner
 from asvops.runtime.lockstep import LockstepClock
 from asvops.runtime.config import make_allocator, plan_mission, reduced_tau_max, remaining_mission, step_params
 from asvops.runtime.intake import LineWatch, heading_fix, position_fix
-from asvops.runtime.summary import FINAL_WINDOW_S, tracking_errors  # noqa: F401 - FINAL_WINDOW_S for importers
+from asvops.runtime.summary import tracking_errors
 from asvops.runtime.step import Inputs, StepOutput, initial_step_state, step
 
 log = logging.getLogger(__name__)
