@@ -17,6 +17,11 @@ from typer.testing import CliRunner
 
 T = TypeVar("T")
 
+#: The session's shared mock mission (tests/conftest.py ``mock_run``): tank-setpoint in lockstep at full speed, the
+#: second AX3500 silent from 40 s on, the GPS's UTC clock fixed so that the same run is byte for byte the same.
+MOCK_RUN_ARGS = ("run", "mission", "tank-setpoint", "--mock", "--speed", "max", "--no-dashboard",
+                 "--mock-arg=--fault=40:motor_silent::1", "--mock-arg=--utc0=2026-06-01T12:00:00Z")
+
 #: A wait that runs out is a bug, not a slow machine: the default is far beyond what a busy two-core box needs.
 WAIT_TIMEOUT_S = 10.0
 

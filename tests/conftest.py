@@ -21,6 +21,7 @@ _TESTS = str(Path(__file__).resolve().parent)
 if _TESTS not in sys.path:
     sys.path.insert(0, _TESTS)
 
+from _helpers import MOCK_RUN_ARGS  # noqa: E402
 from _helpers import run_cli as _run_cli  # noqa: E402
 from _helpers import wait_until as _wait_until  # noqa: E402
 
@@ -77,9 +78,7 @@ def mock_run_attempt(tmp_path_factory) -> MockRunAttempt:
     folder = tmp_path_factory.mktemp("mock-run")
     try:
         # lockstep at full speed: the same run whatever else the machine is doing
-        proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed",
-                               "max", "--no-dashboard", "--log-dir", str(folder),
-                               "--mock-arg=--fault=40:motor_silent::1"],
+        proc = subprocess.run([sys.executable, "-m", "asvops", *MOCK_RUN_ARGS, "--log-dir", str(folder)],
                               capture_output=True, text=True, timeout=300)
     except subprocess.TimeoutExpired as exc:
         return MockRunAttempt(None, f"no end after {exc.timeout} s", _tail(exc.stdout) + _tail(exc.stderr))

@@ -8,17 +8,18 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from mcap.reader import make_reader
+
+from _helpers import MOCK_RUN_ARGS
 
 # every payload that must be identical; /allocation less the solve time it measured
 COMPARED = ("/loop/inputs", "/control/tracking", "/allocation", "/motors/command", "/mock/truth")
-UTC0 = "--mock-arg=--utc0=2026-06-01T12:00:00Z"  # the GPS's clock: the one input that is the wall time otherwise
 
 
 def _run(folder: Path, *args: str) -> Path:
-    proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock",
-                           "--no-dashboard", "--log-dir", str(folder), UTC0, *args],
+    """The session's shared mock mission (a thruster loss and a re-plan in it; the GPS's UTC clock fixed, the
+    one input that is the wall time otherwise) with ``args`` added (a later ``--speed`` wins)."""
+    proc = subprocess.run([sys.executable, "-m", "asvops", *MOCK_RUN_ARGS, "--log-dir", str(folder), *args],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     (path,) = folder.glob("*.mcap")
@@ -37,11 +38,6 @@ def _payloads(path: Path) -> dict[str, list]:
     return out
 
 
-@pytest.fixture(scope="module")
-def quiet_run(tmp_path_factory) -> Path:
-    return _run(tmp_path_factory.mktemp("quiet"), "--speed", "max")
-
-
 def _assert_same(a: dict, b: dict) -> None:
     assert sorted(a) == sorted(b)
     for topic in COMPARED:
@@ -53,7 +49,7 @@ def _assert_same(a: dict, b: dict) -> None:
             assert x == y, f"{topic} message {i} differs:\n{x}\n{y}"
 
 
-def test_a_run_beside_two_cpu_bound_processes_is_the_same_run(quiet_run, tmp_path):
+def test_a_run_beside_two_cpu_bound_processes_is_the_same_run(mock_run, tmp_path):
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
         busy = _run(tmp_path, "--speed", "max")
@@ -61,17 +57,17 @@ def test_a_run_beside_two_cpu_bound_processes_is_the_same_run(quiet_run, tmp_pat
         for h in hogs:
             h.kill()
             h.wait()
-    _assert_same(_payloads(quiet_run), _payloads(busy))
+    _assert_same(_payloads(mock_run), _payloads(busy))
 
 
-def test_a_paced_run_is_the_same_run_as_one_at_full_speed(quiet_run, tmp_path):
+def test_a_paced_run_is_the_same_run_as_one_at_full_speed(mock_run, tmp_path):
     # --speed 20: virtual time held back to 20× the wall (74 s of mission in about 4 s)
     paced = _run(tmp_path, "--speed", "20")
-    _assert_same(_payloads(quiet_run), _payloads(paced))
+    _assert_same(_payloads(mock_run), _payloads(paced))
 
 
-def test_the_recording_says_which_clock_it_ran_on_and_the_wire_latency(quiet_run):
-    with open(quiet_run, "rb") as f:
+def test_the_recording_says_which_clock_it_ran_on_and_the_wire_latency(mock_run):
+    with open(mock_run, "rb") as f:
         reader = make_reader(f)
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         summary = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/run/summary"])][0]
