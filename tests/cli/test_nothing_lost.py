@@ -111,9 +111,20 @@ def killed_run(tmp: Path, seed: int) -> tuple[float, float, str]:
     """One run killed at a random moment of its loop; returns (seconds between the last recorded tick and the
     kill, in wall time; how long after the loop's start the kill came; the salvage note)."""
     speed = 5.0
-    proc = subprocess.Popen(command(tmp, speed, clock="wall"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    wait_for_loop(proc)
+    for attempt in range(3):
+        # what is under test is the kill; a wall-clock pre-flight that a starved machine fails (the mock's
+        # AX3500s answering too late) is not, so such a run is started again
+        proc = subprocess.Popen(command(tmp / f"try{attempt}", speed, clock="wall"), stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            wait_for_loop(proc)
+            break
+        except AssertionError as e:
+            proc.kill()
+            proc.communicate()
+            if "pre-flight failed" not in str(e) or attempt == 2:
+                raise
+    tmp = tmp / f"try{attempt}"
     delay = random.Random(seed).uniform(0.0, 2.5)
     time.sleep(delay)
     killed_at = time.time()
