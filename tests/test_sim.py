@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from asvops.profiles import Waypoint, load_mission
@@ -81,6 +81,7 @@ def test_mill_creek_with_gps_noise_and_current_stays_bounded():
 @settings(max_examples=8)
 @given(north=st.floats(-3, 3), east=st.floats(-3, 3), turn=st.floats(-90, 90),
        drag_fraction=st.lists(st.floats(0, 1), min_size=10, max_size=10))
+@example(north=0.0, east=0.0, turn=-84.0, drag_fraction=[0.0] * 10)  # spun out: a Kalman restart kept a stale rate
 def test_closed_loop_converges_for_random_setpoints_and_truth_drag(north, east, turn, drag_fraction):
     mission = load_mission("tank-setpoint")
     profile = mission.profile()

@@ -26,13 +26,15 @@ must not decrease (an older measurement is ignored as stale). Heading innovation
 Gating: a fix whose innovation has squared Mahalanobis distance above ``gate_pos`` (chi-square, 2 dof) is
 rejected and counted, as is a heading beyond ``gate_psi`` (1 dof): a one-fix GPS jump is not chased. After
 ``reset_after`` consecutive rejections the measurements are believed instead (the vessel did move, or the
-filter was wrong): that block is re-initialised at the latest measurement, keeping its rate estimate but
-resetting its uncertainty. During a dropout the covariance simply grows with Δt, which also widens the gate.
+filter was wrong): that block is re-initialised at the latest measurement, with the rate of the last two
+rejected measurements (a two-point start), not the rate that lost the track. During a dropout the covariance simply grows with Δt, which also widens the gate.
 """
 
 from __future__ import annotations
 
 import math
+import operator
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Protocol
@@ -230,12 +232,14 @@ class KalmanParams:
 @dataclass(frozen=True)
 class GateCounts:
     """Measurements of one kind: accepted, rejected by the gate, the current run of consecutive rejections,
-    and the restarts that run has forced."""
+    the restarts that run has forced, and the latest rejected measurement (t, value…) of the current run,
+    from which a restart takes its rate."""
 
     accepted: int = 0
     rejected: int = 0
     consecutive: int = 0
     resets: int = 0
+    last_rejected: tuple[float, ...] | None = None
 
 
 Axis = tuple[float, float, float, float, float]
@@ -274,9 +278,20 @@ def _correct(a: Axis, innovation: float, var: float) -> Axis:
     return (m + k0 * innovation, v + k1 * innovation, p00 * var / s, p01 * var / s, p11 - p01 * p01 / s)
 
 
-def _counts_after(c: GateCounts, result: UpdateResult) -> GateCounts:
+def _restart(value: float, t: float, previous: tuple[float, ...] | None, i: int, var: float, rate_var0: float,
+             diff: Callable[[float, float], float] = operator.sub) -> Axis:
+    """A block restarted at a measurement after a run of rejections: the textbook two-point start from the
+    run's latest rejected measurement (rate = Δvalue/Δt, P = var·[[1, 1/Δt], [1/Δt, 2/Δt²]]), since the
+    rate the filter had is what lost the track; at rest with ``rate_var0`` without one."""
+    if previous is not None and t > previous[0]:
+        dt = t - previous[0]
+        return (value, diff(value, previous[i]) / dt, var, var / dt, 2.0 * var / (dt * dt))
+    return (value, 0.0, var, 0.0, rate_var0)
+
+
+def _counts_after(c: GateCounts, result: UpdateResult, rejected: tuple[float, ...] | None = None) -> GateCounts:
     if result is UpdateResult.REJECTED:
-        return GateCounts(c.accepted, c.rejected + 1, c.consecutive + 1, c.resets)
+        return GateCounts(c.accepted, c.rejected + 1, c.consecutive + 1, c.resets, rejected)
     if result is UpdateResult.RESET:
         return GateCounts(c.accepted, c.rejected, 0, c.resets + 1)
     return GateCounts(c.accepted + 1, c.rejected, 0, c.resets)
@@ -302,10 +317,11 @@ def kalman_update_position(params: KalmanParams, state: KalmanState, t: float, n
     result = UpdateResult.ACCEPTED
     if params.gate_pos is not None and d2 > params.gate_pos:
         if state.pos_counts.consecutive + 1 < params.reset_after:
-            return replace(state, pos_counts=_counts_after(state.pos_counts, UpdateResult.REJECTED)), \
-                UpdateResult.REJECTED
+            counts = _counts_after(state.pos_counts, UpdateResult.REJECTED, (t, north, east))
+            return replace(state, pos_counts=counts), UpdateResult.REJECTED
         result = UpdateResult.RESET
-        ax, ay = (north, ax[1], var, 0.0, v0), (east, ay[1], var, 0.0, v0)
+        last = state.pos_counts.last_rejected
+        ax, ay = _restart(north, t, last, 1, var, v0), _restart(east, t, last, 2, var, v0)
     else:
         ax, ay = _correct(ax, ix, var), _correct(ay, iy, var)
     # the constructor, not dataclasses.replace: this is the loop's hot path
@@ -332,10 +348,10 @@ def kalman_update_heading(params: KalmanParams, state: KalmanState, t: float,
     result = UpdateResult.ACCEPTED
     if params.gate_psi is not None and innovation * innovation / (hd[2] + var) > params.gate_psi:
         if state.hdg_counts.consecutive + 1 < params.reset_after:
-            return replace(state, hdg_counts=_counts_after(state.hdg_counts, UpdateResult.REJECTED)), \
-                UpdateResult.REJECTED
+            counts = _counts_after(state.hdg_counts, UpdateResult.REJECTED, (t, psi))
+            return replace(state, hdg_counts=counts), UpdateResult.REJECTED
         result = UpdateResult.RESET
-        hd = (psi, hd[1], var, 0.0, r0)
+        hd = _restart(psi, t, state.hdg_counts.last_rejected, 1, var, r0, lambda a, b: wrap_angle(a - b))
     else:
         hd = _correct(hd, innovation, var)
         hd = (wrap_angle(hd[0]),) + hd[1:]

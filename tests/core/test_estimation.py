@@ -282,3 +282,35 @@ def test_kalman_pure_functions_and_parameter_checks():
             KalmanParams(**bad)
     with pytest.raises(InputError, match="cutoff_hz"):
         LowPassParams(cutoff_hz=0.0)
+
+
+def test_a_restart_takes_its_rate_from_the_rejected_measurements_not_the_rate_that_lost_the_track():
+    """A bang-bang yaw (the planner's, §6: +α for 1 s, −α for 1 s, then still) outruns a constant-rate filter
+    with a small q_ψ; its gate rejects and restarts. Right after a restart the rate must be the vessel's (a
+    two-point start), not the filter's old one: in closed loop a restart that kept the old rate extrapolated a
+    turn the vessel had ended, and the controller chased it until the vessel spun out (an 84° turn in sim)."""
+    alpha = 1.45  # rad/s², the feasible plan's yaw acceleration for an 84° turn of the tank vessel
+
+    def truth(t):  # (ψ, r)
+        if t <= 1.0:
+            return 0.5 * alpha * t * t, alpha * t
+        if t <= 2.0:
+            return 0.5 * alpha + alpha * (t - 1.0) - 0.5 * alpha * (t - 1.0) ** 2, alpha * (2.0 - t)
+        return alpha, 0.0
+
+    params = KalmanParams(sigma_psi=math.radians(1.0), q_psi=1e-3, reset_after=3)
+    est = KalmanEstimator(params)
+    est.update_position(0.0, 0.0, 0.0)
+    restarts = 0
+    for k in range(60):
+        t = 0.1 * k
+        psi, r = truth(t)
+        result = est.update_heading(t, psi)
+        est.update_position(t, 0.0, 0.0)
+        if result is UpdateResult.RESET:
+            restarts += 1
+            e = est.estimate(t)
+            assert abs(e.p_dot[2] - r) < 0.1, (t, e.p_dot[2], r)  # Δψ/Δt over 0.1 s: off by at most α·Δt/2
+    assert restarts >= 1  # the gate did lose the track: the case under test
+    e = est.estimate(6.0)
+    assert abs(wrap_angle(e.p[2] - alpha)) < math.radians(1.0) and abs(e.p_dot[2]) < 0.05
