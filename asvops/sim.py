@@ -18,8 +18,8 @@ from asvops.core.plant import PlantParams, initial_state
 from asvops.core.plant import step as plant_step
 from asvops.errors import InputError
 from asvops.profiles import Mission, Profile
-from asvops.runtime.config import make_allocator, plan_mission, step_params
-from asvops.runtime.step import Fix, HeadingFix, Inputs, initial_step_state, step
+from asvops.runtime.config import build_run
+from asvops.runtime.step import Fix, HeadingFix, Inputs, step
 from asvops.runtime.summary import tracking_errors
 
 
@@ -92,16 +92,6 @@ class SimResult:
         }
 
 
-def _d_hat0(profile: Profile, spec: str | np.ndarray) -> np.ndarray:
-    if isinstance(spec, str):
-        if spec == "profile":
-            return np.minimum(profile.drag, profile.drag_bound)
-        if spec == "zero":
-            return np.zeros(10)
-        raise InputError(f"d_hat0: expected 'profile', 'zero' or ten numbers, got {spec!r}")
-    return np.asarray(spec, float)
-
-
 def simulate(profile: Profile, mission: Mission, options: SimOptions = SimOptions()) -> SimResult:
     """Run ``mission`` with ``profile`` on a simulated truth vessel; see :class:`SimOptions`."""
     rate = options.rate_hz or profile.rate_hz
@@ -110,11 +100,9 @@ def simulate(profile: Profile, mission: Mission, options: SimOptions = SimOption
     dt = 1.0 / rate
     rng = np.random.default_rng(options.seed)
     start = np.array([mission.start[0], mission.start[1], math.radians(mission.start[2])])
-    waypoints = mission.waypoints_ned()
-    reference = plan_mission(profile, waypoints, [w.hold_s for w in mission.waypoints], start, options.method)
-    allocator = make_allocator(profile, options.allocator_method)
-    params = step_params(profile, mission, reference, 0.0, allocator=allocator)
-    state = initial_step_state(params, _d_hat0(profile, options.d_hat0))
+    params, state = build_run(profile, mission, start, method=options.method,
+                              allocator_method=options.allocator_method, d_hat0=options.d_hat0)
+    reference = params.reference
 
     body = profile.body
     k = options.truth_mass_scale

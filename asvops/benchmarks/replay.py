@@ -10,7 +10,6 @@ import tempfile
 import time
 import tomllib
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +23,8 @@ from asvops.profiles import Mission, Profile, load_profile, parse_mission
 from asvops.recording import topics as T
 from asvops.replay import LogStats, load_setup, rerun_recording
 from asvops.runtime import records
-from asvops.runtime.config import plan_mission, step_params
-from asvops.runtime.step import Fix, HeadingFix, Inputs, initial_step_state, step
+from asvops.runtime.config import build_run
+from asvops.runtime.step import Fix, HeadingFix, Inputs, step
 
 
 # --------------------------------------------------------------------------------------------------- benchmark
@@ -122,11 +121,10 @@ def _synthetic_ticks(put: Callable[[str, float, dict], None], duration_s: float,
     from asvops.devices.nmea import frame as nmea_frame
 
     start = np.array([mission.start[0], mission.start[1], math.radians(mission.start[2])])
-    reference = plan_mission(prof, mission.waypoints_ned(frame), [w.hold_s for w in mission.waypoints], start)
     period = 1.0 / prof.rate_hz
     t_start = 5.0
-    params = replace(step_params(prof, mission, reference, 0.0), t_start=t_start)
-    state = initial_step_state(params, np.minimum(prof.drag, prof.drag_bound))
+    params, state = build_run(prof, mission, start, waypoints_ned=mission.waypoints_ned(frame), t_start=t_start)
+    reference = params.reference
     plant = PlantParams(prof.body, prof.drag, prof.B, prof.tau_max, lag_s=0.1)
     truth = plant_state(plant, tuple(start))
     maps = thrust_maps(prof.thrusters)

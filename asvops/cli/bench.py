@@ -156,27 +156,25 @@ def control_section(opts: BenchOptions) -> SectionResult:
     fed the measurements of a simulated run; the same step with Clarabel as the allocator is the baseline."""
     from asvops.core.allocation import Allocator as _Allocator
     from asvops.profiles import load_mission
-    from asvops.runtime.config import plan_mission, step_params
-    from asvops.runtime.step import Fix, HeadingFix, Inputs, initial_step_state, step
+    from asvops.runtime.config import build_run
+    from asvops.runtime.step import Fix, HeadingFix, Inputs, step
     from asvops.sim import simulate
 
     mission = load_mission("paper-sim-move")
     profile = mission.profile()
     run = simulate(profile, mission)
     ticks = run.t[: max(2, min(len(run.t), opts.samples * 2))]
-    start = run.pose[0]
-    reference = plan_mission(profile, mission.waypoints_ned(), [w.hold_s for w in mission.waypoints], start)
     inputs = [Inputs((Fix(float(t), float(p[0]), float(p[1])),), (HeadingFix(float(t), float(p[2])),))
               for t, p in zip(ticks, run.pose)]
     result = SectionResult(columns=[("case", "case"), ("allocator", "allocator"), ("median_us", "med µs"),
                                     ("p99_us", "p99 µs"), ("ratio_median", "×median")])
     base = None
     for label, method in (("asvops", "active_set"), ("clarabel", "clarabel")):
-        params = step_params(profile, mission, reference, 0.0,
-                             allocator=_Allocator(profile.B, 0.0, profile.tau_max, method=method))
+        params, state0 = build_run(profile, mission, run.pose[0],
+                                   allocator=_Allocator(profile.B, 0.0, profile.tau_max, method=method))
         times: list[int] = []
         for _ in range(opts.repeats):
-            state = initial_step_state(params, profile.drag)
+            state = state0
             for t, inp in zip(ticks, inputs):
                 t0 = time.perf_counter_ns()
                 state, _ = step(params, state, inp, float(t))
@@ -223,16 +221,15 @@ def recorder_section(opts: BenchOptions) -> SectionResult:
     from asvops.recording.writer import Recorder
     from asvops.runtime import records
     from asvops.profiles import load_mission
-    from asvops.runtime.config import plan_mission, step_params
-    from asvops.runtime.step import Fix, HeadingFix, Inputs, initial_step_state, step
+    from asvops.runtime.config import build_run
+    from asvops.runtime.step import Fix, HeadingFix, Inputs, step
     from asvops.sim import simulate
 
     mission = load_mission("paper-sim-move")
     profile = mission.profile()
     run = simulate(profile, mission)
     ticks = run.t[: max(2, min(len(run.t), opts.samples * 2))]
-    reference = plan_mission(profile, mission.waypoints_ned(), [w.hold_s for w in mission.waypoints], run.pose[0])
-    params = step_params(profile, mission, reference, 0.0)
+    params, state0 = build_run(profile, mission, run.pose[0])
     inputs = [Inputs((Fix(float(t), float(p[0]), float(p[1])),), (HeadingFix(float(t), float(p[2])),))
               for t, p in zip(ticks, run.pose)]
     result = SectionResult(columns=[("case", "cycle"), ("median_us", "med µs"), ("p99_us", "p99 µs"),
@@ -244,7 +241,7 @@ def recorder_section(opts: BenchOptions) -> SectionResult:
             for rep in range(opts.repeats):
                 rec = Recorder(Path(tmp) / f"bench-{label[:4]}-{rep}.mcap", metadata={"mission": mission.name}) \
                     if recording else None
-                state = initial_step_state(params, profile.drag)
+                state = state0
                 for k, (t, inp) in enumerate(zip(ticks, inputs)):
                     t0 = time.perf_counter_ns()
                     state, out = step(params, state, inp, float(t))

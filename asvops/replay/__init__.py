@@ -10,10 +10,10 @@ messages into a :class:`RecordedTick`: the cycle's exact step inputs (``/loop/in
 reference, τ_net, allocation, thruster command). Every message it reads is also handed to an optional observer;
 :class:`LogStats` is the one that builds the summary of a run (:class:`LogSummary`).
 
-Rerunning. :func:`load_setup` rebuilds what the loop ran with, the way ``MissionRun._loop`` builds it: the profile
-and mission from the recording's attachments, the frame, start pose, planner and ``t_start`` from ``/run/plan``,
-then ``plan_mission`` → ``step_params`` → ``replace(t_start=…)`` → ``initial_step_state(params,
-min(drag, d̄))``. It also applies what-if overrides: another profile, ``--set`` keys in the profile's TOML
+Rerunning. :func:`load_setup` rebuilds what the loop ran with, by the loop's own
+:func:`~asvops.runtime.config.build_run`: the profile and mission from the recording's attachments, the frame,
+start pose, planner and ``t_start`` from ``/run/plan``; a recorded re-plan goes through the loop's
+:func:`~asvops.runtime.config.replan`. It also applies what-if overrides: another profile, ``--set`` keys in the profile's TOML
 (re-validated by the normal profile loader), disabled thrusters (τ_max = 0 in the allocator and in the re-plan)
 and another allocation method. :func:`rerun` is then a plain iterator, in the manner of a python-can log
 replay without its clock: it feeds every recorded tick's inputs through :func:`asvops.runtime.step.step` at the

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from asvops.core.thrusters import positively_spans
 from asvops.devices.motors import thrust_maps
 from asvops.devices.thrust_map import ThrustMap
 from asvops.errors import AsvopsError, ConfigError, InputError, RecordingError
@@ -25,8 +24,8 @@ from asvops.profiles import Mission, Profile, load_profile, parse_mission, parse
 from asvops.recording import topics as T
 from asvops.recording.reader import Recording
 from asvops.replay.summary import _recorded_rate
-from asvops.runtime.config import make_allocator, plan_mission, reduced_tau_max, step_params
-from asvops.runtime.step import StepParams, StepState, initial_step_state
+from asvops.runtime.config import build_run, replan
+from asvops.runtime.step import StepParams, StepState
 
 ALLOCATOR_METHODS = ("active_set", "clarabel", "bvls")
 
@@ -45,7 +44,7 @@ class Setup:
     profile: Profile
     mission: Mission
     params: StepParams
-    d_hat0: np.ndarray
+    state0: StepState  # before the first tick
     maps: tuple[ThrustMap, ...]
     wiring: str
     plan: dict
@@ -62,14 +61,13 @@ class Setup:
     method: str = "feasible"  # the planner
 
     def initial_state(self) -> StepState:
-        return initial_step_state(self.params, self.d_hat0)
+        return self.state0
 
     def replanned(self, params: StepParams, state: StepState, plan: Mapping) -> tuple[StepParams, StepState]:
-        """The step's parameters and state from a recorded re-plan on, as ``MissionRun._replan`` makes them: the
-        thrusters the plan leaves out (and this set-up's disabled ones) get τ_max = 0 in a new allocator, the
-        rest of the mission (waypoints from ``first_waypoint``, the remaining ``holds_s``) is planned (§6,
-        (26)-(33)) from the plan's start pose with that capability, ``t_start`` and the time left are the
-        plan's, and the warm start τ is clipped to the new bounds.
+        """The step's parameters and state from a recorded re-plan on, by the loop's own :func:`replan`: the
+        thrusters the plan leaves out (and this set-up's disabled ones) are lost, the rest of the mission
+        (waypoints from ``first_waypoint``, the remaining ``holds_s``) is planned from the plan's start pose,
+        and ``t_start`` and the time left are the plan's.
 
         Raises:
             RecordingError: a plan message without what a re-plan needs.
@@ -88,18 +86,12 @@ class Setup:
         if start.shape != (3,) or not 0 <= first < len(self.waypoints_ned) or any(i >= self.params.allocator.n
                                                                                  for i in lost):
             raise RecordingError(f"a re-plan in the recording does not fit the mission and profile: {plan}")
-        tau_max = reduced_tau_max(self.profile, sorted(lost)) if lost else None
-        if tau_max is not None and not positively_spans(self.profile.B, tau_max):
-            names = ", ".join(self.profile.thrusters[i].name for i in sorted(lost))
-            raise AsvopsError(f"the recording re-plans at t = {t_start:.1f} s ({plan.get('reason')}); without "
-                              f"{names} the thrusters do not positively span R³ (Assumption 4)")
-        reference = plan_mission(self.profile, self.waypoints_ned[first:], holds, start, self.method,
-                                 tau_max=tau_max)
-        params = replace(params, reference=reference, t_start=t_start, time_limit_s=time_limit,
-                         allocator=make_allocator(self.profile, self.allocator_method, tau_max=tau_max))
-        if tau_max is not None:
-            state = replace(state, tau=np.minimum(state.tau, tau_max))
-        return params, state
+        try:
+            return replan(self.profile, params, state, waypoints_ned=self.waypoints_ned[first:], holds=holds,
+                          start_pose=start, t_start=t_start, time_limit_s=time_limit, lost=lost,
+                          method=self.method, allocator_method=self.allocator_method)
+        except AsvopsError as exc:
+            raise AsvopsError(f"the recording re-plans at t = {t_start:.1f} s ({plan.get('reason')}); {exc}") from None
 
     def commands(self, tau: np.ndarray) -> np.ndarray:
         """Command integers for thrusts ``tau`` of shape (N,) or (k, N), as ``Motors.command`` makes them.
@@ -363,15 +355,6 @@ def load_setup(recording: Recording, *, profile: str | Path | None = None, setti
 
     disabled = tuple(sorted({_thruster_index(prof, d) for d in (disable or recorded_dead)}))
     recorded_disabled = tuple(sorted({_thruster_index(prof, d) for d in recorded_dead}))
-    tau_max = None
-    if disabled:
-        names = ", ".join(prof.thrusters[i].name for i in disabled)
-        tau_max = reduced_tau_max(prof, disabled)
-        if not positively_spans(prof.B, tau_max):
-            left = ", ".join(t.name for i, t in enumerate(prof.thrusters) if i not in disabled) or "none"
-            raise AsvopsError(f"with thruster(s) {names} disabled the rest ({left}) do not positively span R³ "
-                              "(Assumption 4): some net force or moment could not be produced, so the mission "
-                              "cannot be re-planned or allocated")
     if disabled != recorded_disabled:
         names = ", ".join(prof.thrusters[i].name for i in disabled) or "none"
         overrides.append(f"disabled thruster(s) {names}")
@@ -387,15 +370,14 @@ def load_setup(recording: Recording, *, profile: str | Path | None = None, setti
             and isinstance(t_start, (int, float))):
         raise RecordingError(f"{recording.path}: the /run/plan message lacks t_start or a start_pose of three numbers")
     start_pose = np.array(start, dtype=np.float64)
-    # as MissionRun._loop: plan from the measured pose, build the step parameters, then set t_start
+    # as the loop builds its run: plan from the recorded measured pose, with the recorded t_start
     waypoints = mission.waypoints_ned(frame)
     holds = plan.get("holds_s")
     if not (isinstance(holds, list) and len(holds) == len(mission.waypoints)
             and all(isinstance(h, (int, float)) for h in holds)):
         holds = [w.hold_s for w in mission.waypoints]
-    reference = plan_mission(prof, waypoints, [float(h) for h in holds], start_pose, method_used, tau_max=tau_max)
-    params = step_params(prof, mission, reference, 0.0, allocator=make_allocator(prof, alloc, tau_max=tau_max))
-    params = replace(params, t_start=float(t_start))
+    params, state0 = build_run(prof, mission, start_pose, waypoints_ned=waypoints, holds=holds,
+                               t_start=float(t_start), method=method_used, allocator_method=alloc, disabled=disabled)
     wiring = recording.metadata.get("wiring") or prof.devices.motors
     recorded_rate = _recorded_rate(recording)
     if not recorded_rate > 0:
@@ -406,7 +388,7 @@ def load_setup(recording: Recording, *, profile: str | Path | None = None, setti
             recorded_n = len(msg["commands"])
             wiring = msg.get("wiring") or wiring
         break
-    return Setup(profile=prof, mission=mission, params=params, d_hat0=np.minimum(prof.drag, prof.drag_bound),
+    return Setup(profile=prof, mission=mission, params=params, state0=state0,
                  maps=thrust_maps(prof.thrusters), wiring=str(wiring), plan=dict(plan), start_pose=start_pose,
                  frame=frame, allocator_method=alloc, disabled=disabled, overrides=tuple(overrides),
                  profile_file=(Path(prof_name).name, bytes(raw)), mission_file=(m_name, bytes(m_raw)),

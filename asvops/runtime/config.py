@@ -1,18 +1,27 @@
-"""From a profile and a mission to the core's parameter objects: the one place that knows both sides."""
+"""From a profile and a mission to the core's parameter objects: the one place that knows both sides.
+
+:func:`build_run` is the one way a run is set up, whether it runs on the water (``run mission``), in
+simulation (``sim``) or again from a recording (``replay log --rerun``): it plans the reference from the start
+pose and returns the step's parameters and its initial state. :func:`replan` is the one re-plan after a
+thruster loss. Each caller keeps only what differs: where the start pose and the frame come from.
+"""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from asvops.core.allocation import Allocator
 from asvops.core.control import ControllerParams
 from asvops.core.estimation import KalmanParams, LowPassParams
+from asvops.core.thrusters import positively_spans
 from asvops.core.trajectory import Reference, VesselLimits, Waypoint, plan_reference
+from asvops.errors import AsvopsError, InputError
 from asvops.profiles import Mission, Profile
-from asvops.runtime.step import FixRequirements, StepParams
+from asvops.runtime.step import FixRequirements, StepParams, StepState, initial_step_state
 
 
 def vessel_limits(profile: Profile, tau_max: np.ndarray | None = None) -> VesselLimits:
@@ -84,3 +93,80 @@ def step_params(profile: Profile, mission: Mission, reference: Reference, t_star
         geofence_radius_m=mission.geofence_radius_m,
         time_limit_s=mission.time_limit_s,
     )
+
+
+def initial_d_hat(profile: Profile, spec: str | np.ndarray = "profile") -> np.ndarray:
+    """d̂(0): ``"profile"`` (the profile's drag, clipped to d̄), ``"zero"``, or ten numbers."""
+    if isinstance(spec, str):
+        if spec == "profile":
+            return np.minimum(profile.drag, profile.drag_bound)
+        if spec == "zero":
+            return np.zeros(10)
+        raise InputError(f"d_hat0: expected 'profile', 'zero' or ten numbers, got {spec!r}")
+    return np.asarray(spec, dtype=np.float64)
+
+
+def _capability(profile: Profile, lost: Iterable[int]) -> np.ndarray | None:
+    """τ_max without the ``lost`` thrusters (None: none lost), checked against Assumption 4."""
+    lost = sorted(set(lost))
+    if not lost:
+        return None
+    tau_max = reduced_tau_max(profile, lost)
+    if not positively_spans(profile.B, tau_max):
+        names = ", ".join(profile.thrusters[i].name for i in lost)
+        left = ", ".join(t.name for i, t in enumerate(profile.thrusters) if i not in lost) or "none"
+        raise AsvopsError(f"without {names} the thrusters left ({left}) no longer positively span R³ "
+                          "(Assumption 4): some net force or moment could not be produced")
+    return tau_max
+
+
+def build_run(profile: Profile, mission: Mission, start_pose: np.ndarray, *, waypoints_ned: np.ndarray | None = None,
+              holds: Sequence[float] | None = None, t_start: float = 0.0, method: str = "feasible",
+              allocator_method: str = "active_set", disabled: Iterable[int] = (),
+              d_hat0: str | np.ndarray = "profile", allocator: Allocator | None = None
+              ) -> tuple[StepParams, StepState]:
+    """The step's parameters and initial state for a run of ``mission`` with ``profile``.
+
+    The reference is planned (§6, (26)-(33)) from ``start_pose`` (the measured pose, Remark 4.9) through
+    ``waypoints_ned`` (default: the mission's in its own frame) with ``holds`` (default: the mission's), with
+    the ``disabled`` thrusters' bounds at 0 in the planner and the allocator; d̂(0) is ``d_hat0`` (see
+    :func:`initial_d_hat`). ``allocator`` is an already built (and warmed) allocator to use as is.
+
+    Raises:
+        AsvopsError: the thrusters left do not positively span R³, or the plan is infeasible.
+        InputError: a malformed ``d_hat0``.
+    """
+    tau_max = _capability(profile, disabled)
+    waypoints = mission.waypoints_ned() if waypoints_ned is None else waypoints_ned
+    holds = [float(w.hold_s) for w in mission.waypoints] if holds is None else [float(h) for h in holds]
+    reference = plan_mission(profile, waypoints, holds, start_pose, method, tau_max=tau_max)
+    if allocator is None:
+        allocator = make_allocator(profile, allocator_method, tau_max=tau_max)
+    params = step_params(profile, mission, reference, t_start, allocator=allocator)
+    return params, initial_step_state(params, initial_d_hat(profile, d_hat0))
+
+
+def replan(profile: Profile, params: StepParams, state: StepState, *, waypoints_ned: np.ndarray,
+           holds: Sequence[float], start_pose: np.ndarray, t_start: float, time_limit_s: float,
+           lost: Iterable[int], method: str = "feasible", allocator_method: str = "active_set"
+           ) -> tuple[StepParams, StepState]:
+    """The step's parameters and state after a thruster loss, as dynamic positioning handles it: the ``lost``
+    thrusters get τ_max = 0 in a new allocator, what is left of the mission (``waypoints_ned`` with ``holds``)
+    is planned from ``start_pose`` with that capability, the plan starts at ``t_start`` with ``time_limit_s``
+    left, and the warm-start τ is clipped to the new bounds.
+
+    Raises:
+        AsvopsError: the thrusters left do not positively span R³ (Assumption 4), or the plan is infeasible.
+    """
+    tau_max = _capability(profile, lost)
+    try:
+        reference = plan_mission(profile, waypoints_ned, [float(h) for h in holds], start_pose, method,
+                                 tau_max=tau_max)
+    except AsvopsError as exc:
+        names = ", ".join(profile.thrusters[i].name for i in sorted(set(lost)))
+        raise AsvopsError(f"the rest of the mission cannot be planned without {names}: {exc}") from None
+    params = replace(params, reference=reference, t_start=t_start, time_limit_s=time_limit_s,
+                     allocator=make_allocator(profile, allocator_method, tau_max=tau_max))
+    if tau_max is not None:
+        state = replace(state, tau=np.minimum(state.tau, tau_max))
+    return params, state

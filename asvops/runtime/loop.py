@@ -46,10 +46,10 @@ from asvops.profiles import Mission, Profile
 from asvops.runtime import records
 from asvops.runtime.clock import PhaseAligner
 from asvops.runtime.lockstep import LockstepClock
-from asvops.runtime.config import make_allocator, plan_mission, reduced_tau_max, remaining_mission, step_params
+from asvops.runtime.config import build_run, make_allocator, remaining_mission, replan
 from asvops.runtime.intake import LineWatch, heading_fix, position_fix
 from asvops.runtime.summary import tracking_errors
-from asvops.runtime.step import Inputs, StepOutput, initial_step_state, step
+from asvops.runtime.step import Inputs, StepOutput, step
 
 log = logging.getLogger(__name__)
 
@@ -376,14 +376,16 @@ class MissionRun:
         self._waypoints = m.waypoints_ned(self.frame)
         self._holds = self._holds_now = [float(w.hold_s) for w in m.waypoints]
         self._first = 0  # the first mission waypoint of the current plan
-        reference = plan_mission(prof, self._waypoints, self._holds, start, cfg.method)
+        params, state = build_run(prof, m, start, waypoints_ned=self._waypoints, holds=self._holds,
+                                  method=cfg.method, allocator=self._allocator)
+        reference = params.reference
         progress("plan", f"{len(reference.legs)} legs, {reference.duration:.0f} s, from ({start[0]:.1f} m, "
                  f"{start[1]:.1f} m, {math.degrees(start[2]):.0f}°)", True)
         if not cfg.mock and self.confirm is not None:
             if not self.confirm(f"Start {m.name} on the water with {prof.name}?"):
                 raise AsvopsError("start not confirmed")
         self._preflight_arrivals = [t for t, _ in recent]
-        return reference, start
+        return params, state, start
 
     def _drain(self, device) -> list[Received]:
         self.clock.settle()  # lockstep: whatever arrived by now has been read and queued
@@ -397,13 +399,12 @@ class MissionRun:
             if isinstance(item, Received):
                 out.append(item)
 
-    def _loop(self, reference, start) -> RunSummary:
+    def _loop(self, params, state, start) -> RunSummary:
         cfg, prof = self.config, self.config.profile
         period = 1.0 / prof.rate_hz
-        params = step_params(prof, cfg.mission, reference, 0.0, allocator=self._allocator)
         t_start = self.clock.now()
         params = replace(params, t_start=t_start)
-        state = initial_step_state(params, np.minimum(prof.drag, prof.drag_bound))
+        reference = params.reference
         frame = self.frame
         arm = prof.devices.lever_arm_m
         self._write(records.PLAN, t_start, records.plan(t_start, start.tolist(), cfg.method,
@@ -589,28 +590,24 @@ class MissionRun:
         and, if the rest still positively span R³, plan what is left of the mission from the current estimate
         with the reduced capability. Returns (params, state) for this tick on, or the reason it cannot go on."""
         cfg, prof = self.config, self.config.profile
-        tau_max = reduced_tau_max(prof, lost)
         names = ", ".join(prof.thrusters[i].name for i in sorted(lost))
-        if not positively_spans(prof.B, tau_max):
-            return f"without {names} the thrusters no longer positively span R³"
         if last_out is None or last_out.estimate is None:
             return "no position estimate to re-plan from"
         tr = tick - params.t_start
         ph = params.reference.phase(tr)
         first, holds = remaining_mission(ph.kind, ph.index, ph.t_end, tr, self._holds_now)
         start = np.array(last_out.estimate.p, dtype=float)
-        try:
-            reference = plan_mission(prof, self._waypoints[self._first + first:], holds, start, cfg.method,
-                                     tau_max=tau_max)
-        except AsvopsError as exc:
-            return f"the rest of the mission cannot be planned without {names}: {exc}"
         time_left = params.time_limit_s - tr
-        params = replace(params, reference=reference, t_start=tick, time_limit_s=time_left,
-                         allocator=make_allocator(prof, tau_max=tau_max))
-        state = replace(state, tau=np.minimum(state.tau, tau_max))
+        try:
+            params, state = replan(prof, params, state, waypoints_ned=self._waypoints[self._first + first:],
+                                   holds=holds, start_pose=start, t_start=tick, time_limit_s=time_left, lost=lost,
+                                   method=cfg.method)
+        except AsvopsError as exc:
+            return str(exc)
+        reference = params.reference
         self._first += first
         self._holds_now = holds
-        was, now = prof.tau_bar_net, tau_bar_net(prof.B, tau_max)
+        was, now = prof.tau_bar_net, tau_bar_net(prof.B, params.allocator.tau_max)
         f = self.frame
         self._write(records.PLAN, tick, records.plan(tick, start.tolist(), cfg.method, f.lat0, f.lon0, f.north,
                                                      f.declination_deg, reference.duration,
