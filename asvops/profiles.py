@@ -7,6 +7,7 @@ Every error names the file, the key path, the value and what was expected.
 
 from __future__ import annotations
 
+import math
 import urllib.parse
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -491,6 +492,12 @@ class Mission:
     geofence_radius_m: float
     tolerance_m: float
     tolerance_deg: float
+    # tracking alarms on the estimate minus the reference (asvops.runtime.alarms); defaults from the tolerance
+    warn_error_m: float = math.inf
+    abort_error_m: float = math.inf
+    warn_error_deg: float = math.inf
+    abort_error_deg: float = math.inf
+    saturation_warn_s: float = math.inf
 
     def profile(self) -> Profile:
         return load_profile(self.profile_path)
@@ -656,6 +663,17 @@ def parse_mission(data: dict, source: str) -> Mission:
     tol_m = limits.number("tolerance_m", 1.0, check=lambda x: x > 0, expected="a position tolerance in metres, > 0")
     tol_deg = limits.number("tolerance_deg", 5.0, check=lambda x: 0 < x <= 180,
                             expected="a heading tolerance in degrees, in (0, 180]")
+    # the alarm limits' defaults (README "Alarms"): a warning at 3× the tolerance, an abort at 10×
+    warn_m = limits.number("warn_error_m", 3.0 * tol_m, check=lambda x: x > 0, expected="metres, > 0")
+    abort_m = limits.number("abort_error_m", max(10.0 * tol_m, warn_m), check=lambda x: x >= warn_m,
+                            expected=f"metres, >= warn_error_m ({warn_m:g})")
+    warn_deg = limits.number("warn_error_deg", min(3.0 * tol_deg, 90.0), check=lambda x: 0 < x <= 180,
+                             expected="degrees, in (0, 180]")
+    abort_deg = limits.number("abort_error_deg", max(min(10.0 * tol_deg, 180.0), warn_deg),
+                              check=lambda x: warn_deg <= x <= 180,
+                              expected=f"degrees, from warn_error_deg ({warn_deg:g}) to 180")
+    sat_s = limits.number("saturation_warn_s", 10.0, check=lambda x: x > 0,
+                          expected="seconds of unmet thrust demand before a warning, > 0")
     limits.finish()
 
     start_t = top.table("start", {})
@@ -674,7 +692,9 @@ def parse_mission(data: dict, source: str) -> Mission:
 
     mission = Mission(name=name, description=description, source=source, profile_path=profile_path,
                       origin=origin, north=north, declination_deg=declination, waypoints=waypoints, start=start,
-                      time_limit_s=time_limit, geofence_radius_m=fence, tolerance_m=tol_m, tolerance_deg=tol_deg)
+                      time_limit_s=time_limit, geofence_radius_m=fence, tolerance_m=tol_m, tolerance_deg=tol_deg,
+                      warn_error_m=warn_m, abort_error_m=abort_m, warn_error_deg=warn_deg, abort_error_deg=abort_deg,
+                      saturation_warn_s=sat_s)
 
     if origin.first_fix:
         # the frame is not known until the first fix. Local waypoints are relative to it and are checked as they

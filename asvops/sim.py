@@ -65,6 +65,9 @@ class SimResult:
     tau_max: np.ndarray
     wall_s: float
     legs: tuple = field(default=())
+    events: tuple[tuple[float, str, str], ...] = ()  # (t, level, text), as the loop records them in /events
+    abort: str | None = None  # why the step aborted the run (geofence, time limit, a tracking limit)
+    within_tolerance: bool | None = None  # the final error against the mission's tolerance
 
     @property
     def error(self) -> np.ndarray:
@@ -89,6 +92,9 @@ class SimResult:
             "tau_bar_net": self.tau_bar_net,
             "final_d_hat": self.d_hat[-1].tolist(),
             "hold_fraction": float(np.mean(self.hold)),
+            "abort": self.abort,
+            "within_tolerance": self.within_tolerance,
+            "warnings": [text for _, level, text in self.events if level != "info"],
         }
 
 
@@ -128,6 +134,8 @@ def simulate(profile: Profile, mission: Mission, options: SimOptions = SimOption
     if options.gps_noise_m > 0 and options.gps_noise_tau_s > 0:
         gps_error = rng.normal(0.0, options.gps_noise_m, 2)  # start in the stationary distribution
 
+    events: list[tuple[float, str, str]] = []
+    abort = None
     wall0 = time.perf_counter()
     for i in range(n):
         t = i * dt
@@ -162,13 +170,18 @@ def simulate(profile: Profile, mission: Mission, options: SimOptions = SimOption
             residual[i] = a.residual
             saturated[i] = bool(np.any(a.saturated))
             solve_time[i] = a.solve_time_s
+        events.extend((t, level, text) for level, text in out.events)
         if out.abort is not None:
+            abort = out.abort
             n = i + 1
             break
         truth = plant_step(plant, truth, out.tau, dt)
     wall = time.perf_counter() - wall0
     cut = slice(0, n)
-    return SimResult(t=np.arange(n) * dt, residual=residual[cut], saturated=saturated[cut],
+    tracked = tracking_errors(rec["pose"][cut] - rec["pose_d"][cut], rate)
+    within = None if tracked is None or abort is not None else tracked.within(mission.tolerance_m,
+                                                                              mission.tolerance_deg)
+    return SimResult(events=tuple(events), abort=abort, within_tolerance=within,t=np.arange(n) * dt, residual=residual[cut], saturated=saturated[cut],
                      solve_time_s=solve_time[cut], hold=hold[cut], tau_bar_net=profile.tau_bar_net,
                      tau_max=profile.tau_max, wall_s=wall, legs=reference.legs,
                      **{k2: v[cut] for k2, v in rec.items()})

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from asvops import plots
@@ -133,6 +134,14 @@ def sim(
               f"max allocation residual {summary['max_residual']:.2e}")
     out.print(f"allocation time mean {at['mean'] * 1e6:.1f} µs, max {at['max'] * 1e6:.1f} µs; "
               f"switching times {switching}")
+    for t, level, text in result.events:
+        if level != "info" and not text.startswith("abort: "):  # the abort has its own line below
+            out.print(f"[yellow]{t:7.1f} s {level}:[/] {escape(text)}")
+    if summary["abort"] is not None:
+        out.print(f"[red]aborted:[/] {escape(summary['abort'])}")
+    elif summary["within_tolerance"] is not None:
+        out.print("ended within the mission's tolerance" if summary["within_tolerance"] else
+                  f"[yellow]ended outside the mission's tolerance[/] ({m.tolerance_m:g} m, {m.tolerance_deg:g}°)")
     for key in ("csv", "plot"):
         if key in summary:
             out.print(f"{key} written to {summary[key]}")

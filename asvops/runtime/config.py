@@ -21,6 +21,7 @@ from asvops.core.thrusters import positively_spans
 from asvops.core.trajectory import Reference, VesselLimits, Waypoint, plan_reference
 from asvops.errors import AsvopsError, InputError
 from asvops.profiles import Mission, Profile
+from asvops.runtime.alarms import AlarmLimits
 from asvops.runtime.step import FixRequirements, StepParams, StepState, initial_step_state
 
 
@@ -92,7 +93,15 @@ def step_params(profile: Profile, mission: Mission, reference: Reference, t_star
         max_frozen_heading_s=s.max_frozen_heading_s,
         geofence_radius_m=mission.geofence_radius_m,
         time_limit_s=mission.time_limit_s,
+        alarms=alarm_limits(mission),
     )
+
+
+def alarm_limits(mission: Mission) -> AlarmLimits:
+    """The mission's tracking and thrust-limit alarm limits, in the step's units."""
+    return AlarmLimits(warn_m=mission.warn_error_m, abort_m=mission.abort_error_m,
+                       warn_rad=math.radians(mission.warn_error_deg), abort_rad=math.radians(mission.abort_error_deg),
+                       saturation_s=mission.saturation_warn_s)
 
 
 def initial_d_hat(profile: Profile, spec: str | np.ndarray = "profile") -> np.ndarray:

@@ -56,6 +56,7 @@ log = logging.getLogger(__name__)
 EXIT_COMPLETED = 0
 EXIT_ABORTED = 1  # the loop stopped the vessel itself: geofence, time limit, motor fault, recording failure
 EXIT_PREFLIGHT = 3  # a device did not answer as it must before the start
+EXIT_OUT_OF_TOLERANCE = 4  # the mission reached its end, but its final error is outside the tolerance
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
 MOTOR_FAULT_GRACE_S = 0.5  # a motor fault that lasts this long (clock s) aborts the run
@@ -581,6 +582,8 @@ class MissionRun:
         if self._stop.is_set() and self._stop_reason is not None:
             reason, exit_code = self._stop_reason
         self._stop_everything()
+        if exit_code == EXIT_COMPLETED:
+            exit_code, reason = self._verdict(errors)
         self._event("info" if exit_code == 0 else "warning", f"run ended: {reason}")
         return self._finish(exit_code, reason, errors, cycles, missed, saturated, held, faults, latencies)
 
@@ -720,6 +723,17 @@ class MissionRun:
                 self.motors.close()
             except Exception:
                 pass
+
+    def _verdict(self, errors: list) -> tuple[int, str]:
+        """A mission that reached its end: complete only when its final error is within the tolerance."""
+        m = self.config.mission
+        tracked = tracking_errors(errors, self.config.profile.rate_hz)
+        if tracked is None or tracked.within(m.tolerance_m, m.tolerance_deg):
+            return EXIT_COMPLETED, "mission complete"
+        n, e, _ = tracked.final_mean
+        return EXIT_OUT_OF_TOLERANCE, (f"mission ended outside its tolerance: final error {math.hypot(n, e):.2f} m, "
+                                       f"{tracked.final_abs_error['heading']:.1f}° (tolerance {m.tolerance_m:g} m, "
+                                       f"{m.tolerance_deg:g}°)")
 
     def _finish(self, exit_code: int, reason: str, errors: list, cycles: int, missed: int, saturated: int = 0,
                 held: int = 0, faults: list | None = None, latencies: list | None = None) -> RunSummary:

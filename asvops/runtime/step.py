@@ -9,7 +9,8 @@ loop on the water, ``asvops sim`` faster than real time, and ``replay log --reru
 
 Safety lives here too, so a replay reproduces it: whenever the inputs cannot be trusted (no estimate yet, a
 position or heading older than the profile's limits) every thruster gets zero and adaptation is frozen, with
-the reason in the output; leaving the geofence or passing the time limit aborts the run.
+the reason in the output; leaving the geofence or passing the time limit aborts the run, and so does a
+tracking error beyond the mission's abort limits (:mod:`asvops.runtime.alarms`, which also warns).
 """
 
 from __future__ import annotations
@@ -25,7 +26,9 @@ from asvops.core.control import ControllerParams, ControllerState, ControlOutput
 from asvops.core.estimation import (KalmanParams, KalmanState, LowPassParams, LowPassState, StateEstimate,
                                     UpdateResult, kalman_estimate, kalman_update_heading, kalman_update_position,
                                     lowpass_estimate, lowpass_update_heading, lowpass_update_position)
+from asvops.core.model import wrap_angle
 from asvops.core.trajectory import Phase, Reference, ReferenceSample
+from asvops.runtime.alarms import NO_ALARMS, AlarmLimits, AlarmState, check_alarms
 
 _EMPTY: tuple = ()
 
@@ -94,6 +97,7 @@ class StepParams:
     time_limit_s: float = math.inf
     freeze_when_unattainable: bool = True
     unattainable_residual: float = 1e-6  # N: above this the demand was not met, so d̂ must not learn from it
+    alarms: AlarmLimits = AlarmLimits()
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,6 +111,7 @@ class StepState:
     hold: str | None = "waiting for the first position and heading"  # why thrust is zero, or None
     last_fix_problem: str | None = None
     heading_run: tuple[float, float, float, int] | None = None  # identical readings: ψ, first, last, count
+    alarms: AlarmState = NO_ALARMS
 
 
 @dataclass(frozen=True, eq=False)
@@ -220,6 +225,13 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
             ctrl_state = state.controller  # the demand was not met: do not learn from this cycle
         adapted = ctrl_state is not state.controller
         tau_prev = allocation.tau
+    alarms = state.alarms
+    if estimate is not None and hold is None and abort is None and allocation is not None:
+        e = estimate.p - reference.p_d
+        alarms, alarm_events, abort = check_alarms(params.alarms, alarms, t, tr, math.hypot(e[0], e[1]),
+                                                   abs(wrap_angle(float(e[2]))),
+                                                   allocation.residual > params.unattainable_residual)
+        events.extend(alarm_events)
     if hold is not None or abort is not None or allocation is None:
         tau = np.zeros(params.allocator.n)
     else:
@@ -233,7 +245,7 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
     if abort is not None:
         events.append(("error", f"abort: {abort}"))
 
-    new_state = StepState(est, ctrl_state, tau_prev, t, hold, fix_problem, run)
+    new_state = StepState(est, ctrl_state, tau_prev, t, hold, fix_problem, run, alarms)
     return new_state, StepOutput(t=t, tau=tau, estimate=estimate, reference=reference, phase=phase,
                                  control=control, allocation=allocation, hold=hold, abort=abort,
                                  events=tuple(events), fixes_rejected=rejected, adapted=adapted)
