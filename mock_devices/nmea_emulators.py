@@ -1,14 +1,13 @@
 """Byte-level emulators of the NMEA devices: a GPS receiver and a KVH C100 compass.
 
 Both are pure state machines with no threads and no clock of their own, so a simulated vessel can drive them
-at any speed:
+at any speed. Both follow :class:`mock_devices.ptys.Emulator`, so :class:`~mock_devices.ptys.PtyServer` serves
+them on a pty:
 
-- ``sentences_at(t) -> bytes``: everything the device sends with output times in (last call, t], t in seconds
-  of the caller's clock (simulation time or ``time.monotonic()``).
-- ``feed(data, t=None) -> bytes``: bytes the host wrote to the device; returns the device's reply bytes.
-
-:class:`PtyServer` is the thin runner that serves one emulator over a pty (a thread reading the master end,
-feeding the emulator and writing its output).
+- ``boot(now) -> bytes``: power-up; neither prints anything then.
+- ``tick(now) -> bytes``: everything the device sends with output times in (last call, now], in seconds of the
+  caller's clock (simulation time, or the server's time since start: a GPS's UTC is ``utc0`` + now).
+- ``feed(data, now=None) -> bytes``: bytes the host wrote to the device; returns the device's reply bytes.
 
 GPS formatting follows what receivers send: ``hhmmss.ss`` time, ``ddmm.mmmm`` / ``dddmm.mmmm`` position with
 a configurable number of minute decimals (4 by default; the Trimble RTK capture has 8), two-digit satellite
@@ -19,7 +18,9 @@ its last digit.
 KVH C100 emulation (PROTOCOLS.md; the command set is known from public code, not the manual):
 
 - Output ``$HCHDM,ddd.d,M*hh`` or ``$HCHDT,ddd.d,T*hh`` at ``rate_per_minute`` (60 = 1 Hz by default) while
-  output is on and the format is 0 (NMEA). Formats 1-3 are accepted but not emulated: output stops.
+  output is on and the format is 0 (NMEA). Formats 1-3 are accepted but not emulated: output stops. The
+  command set's numbers (output formats, rate limit, baud codes, the ``>``) are the driver's,
+  :mod:`asvops.devices.compass`.
 - Commands end with CR (LF is accepted too; empty lines are ignored), case-insensitive, no echo. Each
   recognised command is answered with a single ``>`` (no line end): ``=t,0..3``, ``=r,1..600``,
   ``=b,48`` / ``=b,96``, ``=i,d``, ``s`` (output on), ``zap`` (warm restart: output on, calibration abandoned,
@@ -33,25 +34,18 @@ KVH C100 emulation (PROTOCOLS.md; the command set is known from public code, not
 from __future__ import annotations
 
 import datetime as _dt
-import errno
 import math
-import os
-import select
-import threading
-import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Callable
 
+from asvops.devices.compass import KVH_BAUD_CODES, MAX_RATE_PER_MINUTE, OUTPUT_FORMATS, OUTPUT_NMEA, PROMPT
 from asvops.devices.nmea import KNOT, frame
-from mock_devices.ptys import Pty, open_pty
 
 __all__ = [
-    "Emulator",
     "GpsEmulator",
     "GpsFormat",
     "GpsState",
     "KvhC100Emulator",
-    "PtyServer",
     "format_heading",
     "gga",
     "gps_epoch",
@@ -61,12 +55,6 @@ __all__ = [
     "rmc",
     "vtg",
 ]
-
-
-class Emulator(Protocol):
-    def feed(self, data: bytes, t: float | None = None) -> bytes: ...
-
-    def sentences_at(self, t: float) -> bytes: ...
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -274,8 +262,11 @@ class GpsEmulator:
         """The sentences of an epoch at time ``t`` (pure)."""
         return gps_epoch(self.utc0 + _dt.timedelta(seconds=t), self.state_at(t), self.fmt)
 
-    def sentences_at(self, t: float) -> bytes:
-        last = math.floor(t * self.rate_hz + 1e-9)
+    def boot(self, now: float) -> bytes:
+        return b""
+
+    def tick(self, now: float) -> bytes:
+        last = math.floor(now * self.rate_hz + 1e-9)
         if last - self._next >= self.max_burst:  # far behind: skip ahead instead of flooding
             self._next = last - self.max_burst + 1
         out = []
@@ -284,7 +275,7 @@ class GpsEmulator:
             self._next += 1
         return b"".join(out)
 
-    def feed(self, data: bytes, t: float | None = None) -> bytes:
+    def feed(self, data: bytes, now: float | None = None) -> bytes:
         return b""
 
 
@@ -308,6 +299,10 @@ def hdt(degrees: float, talker: str = "HC") -> bytes:
     return frame(f"{talker}HDT,{format_heading(degrees)},T")
 
 
+_FORMAT_ARGS = tuple(str(f) for f in OUTPUT_FORMATS)  # "=t,0" … (exactly these texts: "=t,00" is not one)
+_BAUD_FOR_CODE = {code: baud for baud, code in KVH_BAUD_CODES.items()}
+
+
 @dataclass
 class Calibration:
     """Calibration in progress: ``kind`` "8-point" or "3-point", ``points`` taken so far (3-point: the
@@ -326,7 +321,6 @@ class KvhC100Emulator:
     command line received) and ``rejected`` (those that got no ``>``).
     """
 
-    PROMPT = b">"
     MAX_COMMAND = 64
 
     def __init__(
@@ -342,13 +336,13 @@ class KvhC100Emulator:
     ) -> None:
         if sentence not in ("HDM", "HDT"):
             raise ValueError(f"sentence must be 'HDM' or 'HDT', not {sentence!r}")
-        if not 1 <= int(rate_per_minute) <= 600:
-            raise ValueError(f"rate_per_minute must be 1-600, not {rate_per_minute!r}")
+        if not 1 <= int(rate_per_minute) <= MAX_RATE_PER_MINUTE:
+            raise ValueError(f"rate_per_minute must be 1-{MAX_RATE_PER_MINUTE}, not {rate_per_minute!r}")
         self.heading = heading
         self.sentence = sentence
         self.talker = talker
         self.rate_per_minute = int(rate_per_minute)
-        self.output_format = 0
+        self.output_format = OUTPUT_NMEA
         self.output_on = bool(output_on)
         self.baudrate = int(baudrate)
         self.units = "d"
@@ -373,10 +367,13 @@ class KvhC100Emulator:
     def sentence_for(self, degrees: float) -> bytes:
         return (hdm if self.sentence == "HDM" else hdt)(degrees, self.talker)
 
-    def sentences_at(self, t: float) -> bytes:
-        t = float(t)
+    def boot(self, now: float) -> bytes:
+        return b""
+
+    def tick(self, now: float) -> bytes:
+        t = float(now)
         self._now = max(self._now, t)
-        if not (self.output_on and self.output_format == 0):
+        if not (self.output_on and self.output_format == OUTPUT_NMEA):
             self._next_time = None
             return b""
         if self._next_time is None:
@@ -390,9 +387,10 @@ class KvhC100Emulator:
         return b"".join(out)
 
     # -- input ----------------------------------------------------------------------------------------------
-    def feed(self, data: bytes, t: float | None = None) -> bytes:
-        if t is not None:
-            self._now = max(self._now, float(t))
+    def feed(self, data: bytes, now: float | None = None) -> bytes:
+        """``now`` None: at the time of the last call (tests feed commands without a clock)."""
+        if now is not None:
+            self._now = max(self._now, float(now))
         reply = bytearray()
         for b in bytes(data):
             if b in (0x0D, 0x0A):
@@ -412,7 +410,7 @@ class KvhC100Emulator:
         if not ok:
             self.rejected.append(text)
             return b""
-        return self.PROMPT
+        return PROMPT
 
     def _reschedule(self) -> None:
         self._next_time = self._now + self.period
@@ -431,15 +429,15 @@ class KvhC100Emulator:
         if not text.startswith("="):
             return False
         name, _, arg = text[1:].partition(",")
-        if name == "t" and arg in ("0", "1", "2", "3"):
+        if name == "t" and arg in _FORMAT_ARGS:
             self.output_format = int(arg)
             return True
-        if name == "r" and arg.isdigit() and 1 <= int(arg) <= 600:
+        if name == "r" and arg.isdigit() and 1 <= int(arg) <= MAX_RATE_PER_MINUTE:
             self.rate_per_minute = int(arg)
             self._reschedule()
             return True
-        if name == "b" and arg in ("48", "96"):
-            self.baudrate = 4800 if arg == "48" else 9600
+        if name == "b" and arg in _BAUD_FOR_CODE:
+            self.baudrate = _BAUD_FOR_CODE[arg]
             return True
         if name == "i" and arg == "d":
             self.units = "d"
@@ -471,102 +469,3 @@ class KvhC100Emulator:
             self.calibration = None
             return True
         return False
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Serving one emulator over a pty
-
-
-class PtyServer:
-    """Serve ``emulator`` on the master end of a pty; a driver opens :attr:`path`.
-
-    A thread polls the master every ``tick`` seconds: bytes the driver wrote go to ``emulator.feed(data, t)``
-    and its reply is written back, then ``emulator.sentences_at(t)`` is written, with t = ``clock()`` minus the
-    start time. The master is non-blocking: output nobody reads is dropped (``dropped_bytes``) rather than
-    stalling the emulator, as a real device's would be.
-    """
-
-    def __init__(
-        self,
-        emulator: Emulator,
-        pty: Pty | None = None,
-        *,
-        clock: Callable[[], float] = time.monotonic,
-        tick: float = 0.005,
-    ) -> None:
-        self.emulator = emulator
-        self.pty = pty or open_pty()
-        self._own_pty = pty is None
-        self.clock = clock
-        self.tick = tick
-        self.dropped_bytes = 0
-        self.received = bytearray()  # everything the driver wrote, for tests
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._t0 = 0.0
-
-    @property
-    def path(self) -> str:
-        return self.pty.path
-
-    def __enter__(self) -> "PtyServer":
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    def start(self) -> None:
-        os.set_blocking(self.pty.master, False)
-        self._t0 = self.clock()
-        self._thread = threading.Thread(target=self._run, name="pty server", daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(2.0)
-            self._thread = None
-        if self._own_pty:
-            self.pty.close()
-
-    def _write(self, data: bytes) -> None:
-        while data:
-            try:
-                n = os.write(self.pty.master, data)
-            except BlockingIOError:
-                self.dropped_bytes += len(data)
-                return
-            except OSError:
-                self.dropped_bytes += len(data)
-                return
-            data = data[n:]
-
-    def _run(self) -> None:
-        master = self.pty.master
-        while not self._stop.is_set():
-            try:
-                ready, _, _ = select.select([master], [], [], self.tick)
-            except (OSError, ValueError):
-                return
-            t = self.clock() - self._t0
-            if ready:
-                try:
-                    data = os.read(master, 4096)
-                except BlockingIOError:
-                    data = b""
-                except OSError as e:
-                    if e.errno == errno.EIO:  # no slave open: nothing to read yet
-                        self._stop.wait(self.tick)
-                        data = b""
-                    else:
-                        return
-                if data:
-                    with self._lock:
-                        self.received += data
-                        reply = self.emulator.feed(data, t)
-                    self._write(reply)
-            with self._lock:
-                out = self.emulator.sentences_at(t)
-            self._write(out)

@@ -1,8 +1,9 @@
 """An emulated Rabbit 3000 thruster hub (the firmware side of the asvops hub protocol in PROTOCOLS.md).
 
 :class:`RabbitHubEmulator` is a pure state machine, ``boot(now)``, ``feed(data, now) -> bytes``,
-``tick(now) -> bytes``; serve it on a pty with :func:`serve` (the
-:class:`mock_devices.roboteq.PtyRunner`). Byte for byte:
+``tick(now) -> bytes``; serve it on a pty with :class:`mock_devices.ptys.PtyServer`. The protocol's numbers
+(sequence modulus, longest line, watchdog time, per-mille full scale) and the checksum are the driver's
+(:mod:`asvops.devices.rabbit`, :mod:`asvops.devices.thrust_map`, :mod:`asvops.devices.nmea`). Byte for byte:
 
 - input is split into sentences at CR or LF (empty ones ignored); a ``$`` starts a new sentence, so a cut-off
   sentence glued to the next costs only itself; lines over 256 bytes are dropped;
@@ -25,11 +26,8 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from asvops.devices.nmea import checksum
-from mock_devices.roboteq import PtyRunner
-
-PERMILLE = 1000
-SEQ_MODULO = 10000
-MAX_LINE = 256
+from asvops.devices.rabbit import MAX_LINE, SEQ_MODULO, WATCHDOG_S
+from asvops.devices.thrust_map import PERMILLE_FULL_SCALE
 
 
 @dataclass
@@ -45,7 +43,7 @@ class RabbitHubEmulator:
     """The hub with ``n_motors`` motors. ``applied(i)`` is motor i's power, fraction 0..1 (forward only)."""
 
     n_motors: int = 6
-    watchdog_s: float = 1.0
+    watchdog_s: float = WATCHDOG_S
     status_period: float = 1.0
     battery_volts: float = 24.0
     faults: HubFaults = field(default_factory=HubFaults)
@@ -66,11 +64,11 @@ class RabbitHubEmulator:
     def applied(self, motor: int) -> float:
         if self.faults.fault_bits >> motor & 1:
             return 0.0
-        return self.commands[motor] / PERMILLE
+        return self.commands[motor] / PERMILLE_FULL_SCALE
 
     @property
     def applied_permille(self) -> tuple[int, ...]:
-        return tuple(round(self.applied(i) * PERMILLE) for i in range(self.n_motors))
+        return tuple(round(self.applied(i) * PERMILLE_FULL_SCALE) for i in range(self.n_motors))
 
     # ---- the state machine -------------------------------------------------------------------------------
 
@@ -132,7 +130,7 @@ class RabbitHubEmulator:
         values = fields[2:]
         if len(values) != self.n_motors:
             return self._sentence(f"PASVA,{seq_echo},ERR,COUNT")
-        if not all(v.isascii() and v.isdigit() and int(v) <= PERMILLE for v in values):
+        if not all(v.isascii() and v.isdigit() and int(v) <= PERMILLE_FULL_SCALE for v in values):
             return self._sentence(f"PASVA,{seq_echo},ERR,RANGE")
         self.commands = [int(v) for v in values]
         self.last_seq = int(seq_text)
@@ -158,7 +156,3 @@ class RabbitHubEmulator:
             out += self._sentence(f"PASVS,{self.battery_volts:.1f},{self.faults.fault_bits}")
         return bytes(out)
 
-
-def serve(emulator: RabbitHubEmulator, **kw: object) -> PtyRunner:
-    """A started pty runner for ``emulator`` (``.path`` is what the driver opens)."""
-    return PtyRunner(emulator, **kw).start()

@@ -1,4 +1,4 @@
-"""An emulated RoboteQ AX3500 (the controller side of the protocol in PROTOCOLS.md), and a pty runner.
+"""An emulated RoboteQ AX3500: the controller side of the protocol in PROTOCOLS.md.
 
 :class:`AX3500Emulator` is a pure state machine: ``boot(now)``, ``feed(data, now) -> reply bytes`` and
 ``tick(now) -> bytes`` (the watchdog's ``W``). Nothing in it reads a clock or a port. Byte for byte:
@@ -12,28 +12,29 @@
   then once every ``watchdog_s`` until a character arrives.
 
 Fault hooks (:class:`AX3500Faults`, mutable while running): ``silent`` (a dead serial line: no echo, nothing
-processed, and the watchdog stops the motors 1 s after the last character, without a ``W`` anyone hears), ``reject_all`` (echo, then ``-`` to everything), ``reject_next`` / ``corrupt_echo_next`` (the next N
+processed, and the watchdog stops the motors 1 s after the last character, without a ``W`` anyone hears),
+``reject_all`` (echo, then ``-`` to everything), ``reject_next`` / ``corrupt_echo_next`` (the next N
 commands are answered ``-`` / have their echoed CR corrupted on the way back, though the controller
 applies them and answers ``+``).
 
-:class:`PtyRunner` serves any such emulator on a pty master in a thread (``path`` is what a driver opens).
+The protocol's numbers (channel and query letters, watchdog time, the ten CRs, the volts formulas; the full scale
+127, which the thrust maps share) are the driver's, :mod:`asvops.devices.roboteq` and
+:mod:`asvops.devices.thrust_map`, so the two sides cannot drift apart. Serve it on a pty with
+:class:`mock_devices.ptys.PtyServer` (``path`` is what a driver opens).
 """
 
 from __future__ import annotations
 
-import errno
-import os
-import select
-import threading
-import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Protocol
 
-from mock_devices.ptys import Pty, open_pty
+from asvops.devices.roboteq import (CHANNELS, INTERNAL_VOLTS_FULL_SCALE, MAIN_VOLTS_FULL_SCALE, QUERIES,
+                                    SERIAL_MODE_CRS, WATCHDOG_S)
+from asvops.devices.thrust_map import AX3500_FULL_SCALE
+from mock_devices.ptys import append_capped
 
-FULL_SCALE = 127
 _HEX = b"0123456789ABCDEFabcdef"
+_LETTERS = tuple(c.encode("ascii") for ch in CHANNELS for c in (ch, ch.lower()))  # upper: forward, lower: reverse
 
 
 @dataclass
@@ -54,7 +55,7 @@ class AX3500Emulator:
     """
 
     boot_mode: str = "serial"
-    watchdog_s: float = 1.0
+    watchdog_s: float = WATCHDOG_S
     battery_volts: float = 24.0
     battery_ohms: float = 0.01
     full_amps: float = 40.0
@@ -65,7 +66,7 @@ class AX3500Emulator:
             raise ValueError(f"boot_mode: expected 'serial' or 'rc', got {self.boot_mode!r}")
         self.serial_mode = False
         self.watchdog_armed = False
-        self.power = {"A": 0, "B": 0}       # signed counts −127..127
+        self.power = dict.fromkeys(CHANNELS, 0)  # signed counts −127..127
         self.received = bytearray()         # bytes that reached the controller (faults included; latest 64 KiB)
         self.lines: deque[bytes] = deque(maxlen=4096)   # complete lines received in RS232 mode, CR included
         self.watchdog_trips = 0             # 'W' characters sent
@@ -78,7 +79,7 @@ class AX3500Emulator:
     # ---- what the mock vessel reads ----------------------------------------------------------------------
 
     def applied(self, channel: str) -> float:
-        return self.power[channel] / FULL_SCALE
+        return self.power[channel] / AX3500_FULL_SCALE
 
     def amps(self, channel: str) -> float:
         return self.full_amps * abs(self.applied(channel)) ** 1.5
@@ -88,7 +89,7 @@ class AX3500Emulator:
     def boot(self, now: float) -> bytes:
         self._booted = True
         self._last_rx = now
-        self.power = {"A": 0, "B": 0}
+        self.power = dict.fromkeys(CHANNELS, 0)
         if self.boot_mode == "serial":
             self.serial_mode = True
             self.watchdog_armed = True
@@ -101,7 +102,7 @@ class AX3500Emulator:
     def feed(self, data: bytes, now: float) -> bytes:
         if not self._booted:
             self.boot(now)
-        _append_capped(self.received, data)
+        append_capped(self.received, data)
         if self.faults.silent or not data:
             return b""
         self._last_rx = now
@@ -110,7 +111,7 @@ class AX3500Emulator:
         for b in data:
             if not self.serial_mode:
                 self._crs = self._crs + 1 if b == 0x0D else 0
-                if self._crs >= 10:
+                if self._crs >= SERIAL_MODE_CRS:
                     self._crs = 0
                     self.serial_mode = self.watchdog_armed = True
                     out += b"OK\r"
@@ -140,13 +141,13 @@ class AX3500Emulator:
             return b""
         if self.faults.reject_all:
             return b"-\r"
-        if len(cmd) == 4 and cmd[0:1] == b"!" and cmd[1:2] in (b"A", b"a", b"B", b"b") \
+        if len(cmd) == 4 and cmd[0:1] == b"!" and cmd[1:2] in _LETTERS \
                 and all(c in _HEX for c in cmd[2:]):
             if self.faults.reject_next > 0:
                 self.faults.reject_next -= 1
                 return b"-\r"
             value = int(cmd[2:].decode("ascii"), 16)
-            if value > FULL_SCALE:
+            if value > AX3500_FULL_SCALE:
                 return b"-\r"
             letter = chr(cmd[1])
             self.power[letter.upper()] = -value if letter.islower() else value
@@ -156,17 +157,18 @@ class AX3500Emulator:
             if self.faults.reject_next > 0:
                 self.faults.reject_next -= 1
                 return b"-\r"
+            if q not in QUERIES:
+                return b"-\r"
             if q == "v":
                 vals = [self.power["A"] & 0xFF, self.power["B"] & 0xFF]
             elif q == "a":
                 vals = [round(self.amps("A")), round(self.amps("B"))]
             elif q == "e":
                 sag = self.battery_ohms * (self.amps("A") + self.amps("B"))
-                vals = [round((self.battery_volts - sag) * 256 / 55.0), round(12.0 * 256 / 28.5)]
-            elif q == "m":
+                vals = [round((self.battery_volts - sag) * 256 / MAIN_VOLTS_FULL_SCALE),
+                        round(12.0 * 256 / INTERNAL_VOLTS_FULL_SCALE)]
+            else:  # "m"
                 vals = [0x80, 0x80]
-            else:
-                return b"-\r"
             return b"".join(f"{min(max(v, 0), 255):02X}\r".encode("ascii") for v in vals)
         return b"-\r"
 
@@ -176,7 +178,7 @@ class AX3500Emulator:
         if self.faults.silent:
             # its serial line is dead both ways: nothing arrives, so its watchdog stops the motors, unheard
             if self.serial_mode and self.watchdog_armed and now - self._last_rx > self.watchdog_s:
-                self.power = {"A": 0, "B": 0}
+                self.power = dict.fromkeys(CHANNELS, 0)
             return b""
         if not (self.serial_mode and self.watchdog_armed):
             return b""
@@ -186,97 +188,7 @@ class AX3500Emulator:
             self._next_w = now
         if now < self._next_w:
             return b""
-        self.power = {"A": 0, "B": 0}
+        self.power = dict.fromkeys(CHANNELS, 0)
         self._next_w = now + self.watchdog_s
         self.watchdog_trips += 1
         return b"W"
-
-
-def _append_capped(log: bytearray, data: bytes, cap: int = 1 << 16) -> None:
-    log += data
-    if len(log) > 2 * cap:
-        del log[:-cap]
-
-
-class Emulator(Protocol):
-    def boot(self, now: float) -> bytes: ...
-    def feed(self, data: bytes, now: float) -> bytes: ...
-    def tick(self, now: float) -> bytes: ...
-
-
-class PtyRunner:
-    """Serve one emulator on a pty in a daemon thread: bytes from the master go to ``feed``, replies and
-    ``tick`` output go back. ``tx``/``rx`` log every byte. Writes never block: if nobody reads the other end
-    and the pty fills up, bytes are dropped (as a UART would overrun)."""
-
-    def __init__(self, emulator: Emulator, *, tick_period: float = 0.005, pty: Pty | None = None) -> None:
-        self.emulator = emulator
-        self.tick_period = tick_period
-        self.pty = pty or open_pty()
-        self.path = self.pty.path
-        self.lock = threading.Lock()
-        self.rx = bytearray()
-        self.tx = bytearray()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        os.set_blocking(self.pty.master, False)
-
-    def start(self) -> PtyRunner:
-        with self.lock:
-            self._write(self.emulator.boot(time.monotonic()))
-        self._thread = threading.Thread(target=self._run, name=f"pty-{type(self.emulator).__name__}", daemon=True)
-        self._thread.start()
-        return self
-
-    def _write(self, data: bytes) -> None:
-        if not data:
-            return
-        _append_capped(self.tx, data)
-        try:
-            os.write(self.pty.master, data)
-        except OSError as e:
-            if e.errno not in (errno.EAGAIN, errno.EIO):
-                raise
-
-    def _run(self) -> None:
-        fd = self.pty.master
-        while not self._stop.is_set():
-            try:
-                ready, _, _ = select.select([fd], [], [], self.tick_period)
-            except (OSError, ValueError):
-                return
-            data = b""
-            if ready:
-                try:
-                    data = os.read(fd, 4096)
-                except BlockingIOError:
-                    data = b""
-                except OSError:
-                    return
-            with self.lock:
-                now = time.monotonic()
-                if data:
-                    _append_capped(self.rx, data)
-                    self._write(self.emulator.feed(data, now))
-                self._write(self.emulator.tick(now))
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
-
-    def close(self) -> None:
-        self.stop()
-        self.pty.close()
-
-    def __enter__(self) -> PtyRunner:
-        return self.start() if self._thread is None else self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def serve(emulator: Emulator, **kw: object) -> PtyRunner:
-    """A started :class:`PtyRunner` for ``emulator``."""
-    return PtyRunner(emulator, **kw).start()

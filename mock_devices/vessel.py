@@ -59,7 +59,6 @@ an AX3500 port at 7E1 fails.
 from __future__ import annotations
 
 import datetime as _dt
-import errno
 import json
 import logging
 import math
@@ -84,7 +83,7 @@ from asvops.geo import LocalFrame
 from asvops.profiles import Mission, Profile, load_mission, load_profile
 from mock_devices.faults import Fault, FaultSchedule, make_fault
 from mock_devices.nmea_emulators import GpsEmulator, GpsFormat, GpsState, KvhC100Emulator
-from mock_devices.ptys import Pty, open_pty
+from mock_devices.ptys import Pty, append_capped, open_pty
 from mock_devices.rabbit import RabbitHubEmulator
 from mock_devices.roboteq import AX3500Emulator
 
@@ -95,7 +94,6 @@ log = logging.getLogger(__name__)
 #: GPS noise (m RMS per axis) by profile name when none is given; every other profile gets 0.
 DEFAULT_GPS_NOISE_M: dict[str, float] = {"usna-openwater": 1.0}
 
-_CAP = 1 << 16  # bytes of rx/tx kept per device
 _MAX_STEPS = 500  # plant steps per loop pass before the steps get longer (catching up after a stall)
 
 
@@ -236,15 +234,8 @@ class _Device:
     def read(self) -> bytes:
         if self.pty is None:
             return b""
-        try:
-            data = os.read(self.pty.master, 4096)
-        except (BlockingIOError, InterruptedError):
-            return b""
-        except OSError as e:
-            if e.errno == errno.EIO:
-                return b""
-            raise
-        _append(self.rx, data)
+        data = self.pty.read()
+        append_capped(self.rx, data)
         if self.on_io is not None and data:
             self.on_io(self.name, "rx", data)
         return data
@@ -265,25 +256,12 @@ class _Device:
         if self.pty is None:
             self.dropped += len(data)
             return 0
-        _append(self.tx, data)
+        append_capped(self.tx, data)
         if self.on_io is not None:
             self.on_io(self.name, "tx", data)
-        try:
-            n = os.write(self.pty.master, data)
-        except (BlockingIOError, InterruptedError):
-            n = 0
-        except OSError as e:
-            if e.errno not in (errno.EIO, errno.EAGAIN):
-                raise
-            n = 0
+        n = self.pty.write(data)
         self.dropped += len(data) - n  # a full buffer (nobody reading): the rest is lost, as on a UART
         return n
-
-
-def _append(buf: bytearray, data: bytes) -> None:
-    buf += data
-    if len(buf) > 2 * _CAP:
-        del buf[:-_CAP]
 
 
 def _check_options(o: VesselOptions) -> None:
@@ -936,6 +914,6 @@ class MockVessel:
         return deg
 
     def _emit_compass(self, t: float) -> None:
-        out = self.compass.sentences_at(t)
+        out = self.compass.tick(t)
         if out and not self.schedule.active("compass_silent", t):
             self.devices["compass"].write(out)

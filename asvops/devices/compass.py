@@ -24,14 +24,22 @@ from asvops.devices.nmea import Heading
 from asvops.devices.port import NmeaPortReader, Sample
 from asvops.errors import DeviceError, InputError
 
-__all__ = ["CompassDriver", "KVH_BAUD_CODES", "OUTPUT_NMEA", "OUTPUT_KVH", "OUTPUT_RAW_XY", "OUTPUT_RAW_XY2"]
+__all__ = ["CompassDriver", "KVH_BAUD_CODES", "MAX_RATE_PER_MINUTE", "OUTPUT_FORMATS", "OUTPUT_KVH", "OUTPUT_NMEA",
+           "OUTPUT_RAW_XY", "OUTPUT_RAW_XY2", "PROMPT"]
 
+# The protocol (the emulator, mock_devices.nmea_emulators, speaks it from these same definitions).
+#: ``=t,N`` output formats.
 OUTPUT_NMEA = 0
 OUTPUT_KVH = 1
 OUTPUT_RAW_XY = 2
 OUTPUT_RAW_XY2 = 3
-
+OUTPUT_FORMATS = (OUTPUT_NMEA, OUTPUT_KVH, OUTPUT_RAW_XY, OUTPUT_RAW_XY2)
+#: ``=r,N``: N messages per minute, 1 to this (10 Hz, the practical maximum).
+MAX_RATE_PER_MINUTE = 600
+#: ``=b,<code>``: baud rate → code.
 KVH_BAUD_CODES = {4800: "48", 9600: "96"}
+#: What the C100 answers a successful command with (no line end).
+PROMPT = b">"
 
 
 class CompassDriver(NmeaPortReader):
@@ -41,7 +49,7 @@ class CompassDriver(NmeaPortReader):
     kind = "KVH C100 compass"
 
     def __init__(self, url: str, *, command_timeout: float = 1.0, **kwargs) -> None:
-        kwargs.setdefault("prompts", b">")
+        kwargs.setdefault("prompts", PROMPT)
         super().__init__(url, **kwargs)
         self.command_timeout = float(command_timeout)
         self._command_lock = threading.Lock()
@@ -80,14 +88,15 @@ class CompassDriver(NmeaPortReader):
     # -- the KVH commands -----------------------------------------------------------------------------------
     def set_output_format(self, fmt: int = OUTPUT_NMEA) -> None:
         """``=t,N``: 0 NMEA (the only one the drivers decode), 1 KVH native, 2 and 3 raw XY."""
-        if fmt not in (0, 1, 2, 3):
+        if fmt not in OUTPUT_FORMATS:
             raise InputError(f"{self.name}: output format must be 0, 1, 2 or 3, not {fmt!r}")
         self.command(f"=t,{fmt}")
 
     def set_rate(self, per_minute: int) -> None:
         """``=r,N``: output rate in messages per minute, 1 to 600 (600 = 10 Hz, the practical maximum)."""
-        if not isinstance(per_minute, int) or not 1 <= per_minute <= 600:
-            raise InputError(f"{self.name}: rate must be an integer 1-600 messages per minute, not {per_minute!r}")
+        if not isinstance(per_minute, int) or not 1 <= per_minute <= MAX_RATE_PER_MINUTE:
+            raise InputError(f"{self.name}: rate must be an integer 1-{MAX_RATE_PER_MINUTE} messages per minute, "
+                             f"not {per_minute!r}")
         self.command(f"=r,{per_minute}")
 
     def set_baudrate(self, baudrate: int) -> None:

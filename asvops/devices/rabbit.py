@@ -35,8 +35,14 @@ from asvops.errors import DeviceError, InputError, ShapeError
 
 log = logging.getLogger(__name__)
 
+# The protocol (the emulator, mock_devices.rabbit, speaks it from these same definitions; the per-mille full
+# scale is thrust_map.PERMILLE_FULL_SCALE).
+#: ``seq`` counts 0..SEQ_MODULO - 1 and wraps.
 SEQ_MODULO = 10000
+#: Longest line either side keeps, in bytes: anything longer is dropped whole.
 MAX_LINE = 256
+#: No valid ``$PASVT`` for longer than this: the hub stops every motor and reports ``WDT``.
+WATCHDOG_S = 1.0
 
 
 def command_frame(seq: int, permille: Sequence[int]) -> bytes:
@@ -324,7 +330,7 @@ class RabbitHub:
             out.append(line[d:] if d > 0 else line)
         if len(self._buf) > MAX_LINE:
             self._buf.clear()
-            self._count_bad("line longer than 256 bytes discarded")
+            self._count_bad(f"line longer than {MAX_LINE} bytes discarded")
         return out
 
     def _count_bad(self, detail: str) -> None:
@@ -372,7 +378,8 @@ class RabbitHub:
                 self._note("err", msg.seq, self._last_error)
             else:  # WDT
                 self._counts["watchdog_trips"] += 1
-                self._last_error = f"hub watchdog: no valid frame for 1 s after frame {msg.seq}; motors stopped"
+                self._last_error = (f"hub watchdog: no valid frame for {WATCHDOG_S:g} s after frame {msg.seq}; "
+                                    "motors stopped")
                 self._note("wdt", msg.seq, self._last_error)
             self._lock.notify_all()
 

@@ -39,11 +39,19 @@ from asvops.errors import DeviceError, InputError, ShapeError
 
 log = logging.getLogger(__name__)
 
+# The protocol (the emulator, mock_devices.roboteq, speaks it from these same definitions).
 CR = b"\r"
 CHANNELS = ("A", "B")
 #: Query letter → what the two values are.
 QUERIES = {"v": "power applied (signed)", "a": "motor amps", "e": "battery and internal volts",
            "m": "heatsink thermistors"}
+#: With no character received for longer than this the controller stops its motors and sends ``W``.
+WATCHDOG_S = 1.0
+#: Consecutive CRs that take the controller from R/C or analog mode into RS232 mode.
+SERIAL_MODE_CRS = 10
+#: ``?e`` values n read as volts = full scale · n / 256 (AX-series formulas): main battery, internal 12 V.
+MAIN_VOLTS_FULL_SCALE = 55.0
+INTERNAL_VOLTS_FULL_SCALE = 28.5
 _NOISE = b"\r\n\x00"
 
 # Reply statuses of the pure parser.
@@ -57,8 +65,9 @@ def command_bytes(channel: str, value: int, *, reverse: bool = False) -> bytes:
     """``!Ann\\r`` for channel ``A``/``B``, value 0..127; lower-case letter when ``reverse``."""
     if channel not in CHANNELS:
         raise InputError(f"channel: expected 'A' or 'B', got {channel!r}")
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= int(value) <= 0x7F:
-        raise InputError(f"value: expected an integer in 0..127, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+            or not 0 <= int(value) <= AX3500_FULL_SCALE:
+        raise InputError(f"value: expected an integer in 0..{AX3500_FULL_SCALE}, got {value!r}")
     letter = channel.lower() if reverse else channel
     return f"!{letter}{int(value):02X}\r".encode("ascii")
 
@@ -155,7 +164,7 @@ def decode_power(values: tuple[int, int]) -> tuple[int, int]:
 
 
 def decode_volts(values: tuple[int, int]) -> tuple[float, float]:
-    return 55.0 * values[0] / 256.0, 28.5 * values[1] / 256.0
+    return MAIN_VOLTS_FULL_SCALE * values[0] / 256.0, INTERNAL_VOLTS_FULL_SCALE * values[1] / 256.0
 
 
 @dataclass(frozen=True)
@@ -217,9 +226,9 @@ class AX3500:
                  keepalive_period: float = 0.25, retry_backoff: float = 0.1, poll_interval: float = 0.002,
                  telemetry_period: float | None = None, opener: Callable[..., serial.SerialBase] | None = None,
                  clock: Clock = MONOTONIC, idle_poll: float = 0.02) -> None:
-        if not 0.0 < keepalive_period < 1.0:
-            raise InputError(f"keepalive_period: expected a period in (0, 1) s (the watchdog is 1 s), got "
-                             f"{keepalive_period!r}")
+        if not 0.0 < keepalive_period < WATCHDOG_S:
+            raise InputError(f"keepalive_period: expected a period in (0, {WATCHDOG_S:g}) s (the watchdog is "
+                             f"{WATCHDOG_S:g} s), got {keepalive_period!r}")
         if retries < 0:
             raise InputError(f"retries: expected >= 0, got {retries!r}")
         self.url = url
@@ -327,7 +336,8 @@ class AX3500:
         w = data.count(b"W")
         if w:
             self._bump("watchdog_trips", w)
-            self._event("watchdog", f"{w} 'W' from the controller: its 1 s serial watchdog stopped the motors")
+            self._event("watchdog", f"{w} 'W' from the controller: its {WATCHDOG_S:g} s serial watchdog stopped "
+                        "the motors")
         if b"OK" in data:
             self._bump("resets")
             self._event("reset", "'OK' from the controller: it restarted, motors were stopped")
@@ -417,7 +427,7 @@ class AX3500:
         ``"already"``; raises :class:`DeviceError` when nothing answers."""
         with self._io:
             self._read_available()
-            for how, burst in (("ok", CR), ("entered", CR * 10)):
+            for how, burst in (("ok", CR), ("entered", CR * SERIAL_MODE_CRS)):
                 try:
                     self.serial.write(burst)
                 except (serial.SerialException, OSError) as e:

@@ -14,7 +14,8 @@ from asvops.devices.compass import CompassDriver
 from asvops.devices.nmea import Heading
 from asvops.devices.port import Sent
 from asvops.errors import DeviceError, InputError
-from mock_devices.nmea_emulators import KvhC100Emulator, PtyServer, hdm
+from mock_devices.nmea_emulators import KvhC100Emulator, hdm
+from mock_devices.ptys import PtyServer
 
 
 class Responder:

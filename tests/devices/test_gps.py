@@ -15,7 +15,8 @@ from asvops.devices.gps import GpsDriver
 from asvops.devices.nmea import Fix, Heading, NmeaReader, frame
 from asvops.devices.port import Received, Sent, SerialSettings, open_port
 from asvops.errors import DeviceError
-from mock_devices.nmea_emulators import GpsEmulator, GpsFormat, GpsState, PtyServer
+from mock_devices.nmea_emulators import GpsEmulator, GpsFormat, GpsState
+from mock_devices.ptys import PtyServer
 
 GGA = b"$GNGGA,132819.60,4134.49795459,N,09345.03431408,W,2,10,0.9,278.161,M,-31.442,M,6.6,0133*6A\r\n"
 RMC = b"$GNRMC,132819.60,A,4134.49795459,N,09345.03431408,W,0.148,124.888,180320,11.5985,E,D*3F\r\n"

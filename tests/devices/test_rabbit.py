@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from asvops.devices.rabbit import Ack, HubReport, RabbitHub, command_frame, parse_line
 from asvops.devices.thrust_map import ThrustMap
 from asvops.errors import DeviceError, InputError, ShapeError
-from mock_devices.rabbit import RabbitHubEmulator, serve
+from mock_devices.ptys import PtyServer
+from mock_devices.rabbit import RabbitHubEmulator
 
 from _helpers import wait_until
 
@@ -27,7 +28,7 @@ def rig():
 
     def make(n=6, hub_n=None, **kw):
         emu = RabbitHubEmulator(n_motors=n if hub_n is None else hub_n, status_period=kw.pop("status_period", 1.0))
-        runner = serve(emu)
+        runner = PtyServer(emu).start()
         hub = RabbitHub(runner.path, n, **{"ack_timeout": 0.1, **kw})
         made.append((runner, hub))
         return emu, runner, hub

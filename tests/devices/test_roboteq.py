@@ -11,7 +11,8 @@ from asvops.devices.roboteq import (AX3500, BAD, INCOMPLETE, OK, REJECTED, Motor
                                     command_bytes, paired_wiring, parse_reply, query_bytes)
 from asvops.devices.thrust_map import ThrustMap
 from asvops.errors import DeviceError, InputError, ShapeError
-from mock_devices.roboteq import AX3500Emulator, serve
+from mock_devices.ptys import PtyServer
+from mock_devices.roboteq import AX3500Emulator
 
 from _helpers import wait_until
 
@@ -25,7 +26,7 @@ def rig():
 
     def make(boot_mode="serial", **kw):
         emu = AX3500Emulator(boot_mode=boot_mode)
-        runner = serve(emu)
+        runner = PtyServer(emu).start()
         ctl = AX3500(runner.path, **{**FAST, **kw})
         made.append((runner, ctl))
         return emu, runner, ctl
@@ -89,7 +90,7 @@ class _OkOnCr(AX3500Emulator):
 
 def test_enter_serial_mode_ok_after_one_cr():
     emu = _OkOnCr()
-    with serve(emu) as runner:
+    with PtyServer(emu) as runner:
         ctl = AX3500(runner.path, **FAST)
         try:
             assert ctl.enter_serial_mode(ok_timeout=0.05) == "ok"
@@ -301,7 +302,7 @@ def test_writer_survives_an_unplugged_port(rig):
 @pytest.fixture
 def bank():
     emus = [AX3500Emulator(boot_mode=mode) for mode in ("serial", "rc", "serial")]
-    runners = [serve(e) for e in emus]
+    runners = [PtyServer(e).start() for e in emus]
     wiring = list(paired_wiring(6))
     wiring[3] = ThrusterWiring(1, "B", forward_upper=False)  # thruster 4 wired reversed
     maps = [ThrustMap.linear(133.0)] * 6

@@ -19,7 +19,6 @@ from mock_devices.nmea_emulators import (
     GpsFormat,
     GpsState,
     KvhC100Emulator,
-    PtyServer,
     format_heading,
     gga,
     gps_epoch,
@@ -29,6 +28,7 @@ from mock_devices.nmea_emulators import (
     rmc,
     vtg,
 )
+from mock_devices.ptys import PtyServer
 
 UTC = dt.timezone.utc
 T0 = dt.datetime(2024, 6, 1, 12, 34, 56, 780000, tzinfo=UTC)
@@ -156,15 +156,15 @@ def test_any_state_reads_back(lat, lon, seconds, quality, sats, speed, course, d
 
 def test_gps_emulator_schedule():
     em = GpsEmulator(STATE, rate_hz=10.0, utc0=T0)
-    first = em.sentences_at(0.0)
+    first = em.tick(0.0)
     assert len(lines(first)) == 2
-    assert em.sentences_at(0.05) == b""
-    burst = em.sentences_at(0.35)
+    assert em.tick(0.05) == b""
+    burst = em.tick(0.35)
     times = [parse_sentence(ln).time for ln in lines(burst) if ln.startswith(b"$GPGGA")]
     assert times == [(T0 + dt.timedelta(seconds=s)).timetz() for s in (0.1, 0.2, 0.3)]
     assert em.feed(b"anything\r\n") == b""
     moving = GpsEmulator(lambda t: GpsState(lat=10.0 + t * 1e-3, lon=20.0), rate_hz=1.0)
-    fixes = [parse_sentence(ln) for ln in lines(moving.sentences_at(2.0)) if b"GGA" in ln]
+    fixes = [parse_sentence(ln) for ln in lines(moving.tick(2.0)) if b"GGA" in ln]
     assert [round(f.lat, 4) for f in fixes] == [10.0, 10.001, 10.002]
 
 
@@ -183,15 +183,15 @@ def test_heading_sentences_match_the_samples():
 
 def test_output_rate_and_format():
     em = KvhC100Emulator(heading=lambda t: 10.0 * t, sentence="HDT")
-    assert lines(em.sentences_at(0.0)) == [hdt(0.0)]
-    assert em.sentences_at(0.5) == b""
-    assert lines(em.sentences_at(2.0)) == [hdt(10.0), hdt(20.0)]
+    assert lines(em.tick(0.0)) == [hdt(0.0)]
+    assert em.tick(0.5) == b""
+    assert lines(em.tick(2.0)) == [hdt(10.0), hdt(20.0)]
     assert em.feed(b"=r,600\r", 2.0) == b">"
-    assert len(lines(em.sentences_at(3.0))) == 10
+    assert len(lines(em.tick(3.0))) == 10
     assert em.feed(b"=t,2\r") == b">" and em.output_format == 2
-    assert em.sentences_at(4.0) == b""
+    assert em.tick(4.0) == b""
     assert em.feed(b"=t,0\r", 4.0) == b">"
-    assert lines(em.sentences_at(4.0)) == [hdt(40.0)]
+    assert lines(em.tick(4.0)) == [hdt(40.0)]
 
 
 COMMAND_TABLE = [
@@ -216,9 +216,9 @@ def test_commands_answered_with_prompt_or_nothing(command, ok):
 
 def test_command_effects():
     em = KvhC100Emulator(output_on=False)
-    assert em.sentences_at(0.0) == b""
+    assert em.tick(0.0) == b""
     em.feed(b"s\r")
-    assert em.output_on and em.sentences_at(1.0) == hdm(0.0)
+    assert em.output_on and em.tick(1.0) == hdm(0.0)
     em.feed(b"=b,96\r")
     assert em.baudrate == 9600
     em.feed(b"=ce1\r")
@@ -257,6 +257,6 @@ def test_served_over_a_pty():
             assert reply.endswith(b">")
             assert all(ln == hdm(93.8) for ln in lines(reply[:-1]) if ln.startswith(b"$"))
             assert em.rate_per_minute == 60
-            assert bytes(server.received) == b"=r,60\r"
+            assert bytes(server.rx) == b"=r,60\r"
         finally:
             port.close()

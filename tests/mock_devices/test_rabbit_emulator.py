@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mock_devices.rabbit import RabbitHubEmulator, serve
+from mock_devices.ptys import PtyServer
+from mock_devices.rabbit import RabbitHubEmulator
 
 
 def sentence(body: str) -> bytes:
@@ -122,7 +123,7 @@ def test_any_bytes_never_break_the_state_machine(data):
 
 def test_served_over_a_pty():
     emu = RabbitHubEmulator(n_motors=2, status_period=0.05)
-    with serve(emu) as runner:
+    with PtyServer(emu) as runner:
         fd = os.open(runner.path, os.O_RDWR | os.O_NOCTTY)
         try:
             os.write(fd, sentence("PASVT,0,250,750"))

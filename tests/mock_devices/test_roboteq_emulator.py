@@ -1,4 +1,4 @@
-"""The AX3500 emulator as a pure state machine (feed/tick), and its pty runner."""
+"""The AX3500 emulator as a pure state machine (feed/tick), and served over a pty."""
 
 import os
 import select
@@ -8,7 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mock_devices.roboteq import AX3500Emulator, serve
+from mock_devices.ptys import PtyServer
+from mock_devices.roboteq import AX3500Emulator
 
 
 def booted(**kw):
@@ -142,7 +143,7 @@ def test_any_bytes_never_break_the_state_machine(data, mode):
 
 def test_runner_serves_over_a_pty():
     emu = AX3500Emulator()
-    with serve(emu, tick_period=0.005) as runner:
+    with PtyServer(emu, tick_period=0.005) as runner:
         fd = os.open(runner.path, os.O_RDWR | os.O_NOCTTY)
         try:
             os.write(fd, b"!A7F\r")
