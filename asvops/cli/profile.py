@@ -6,24 +6,17 @@ from pathlib import Path
 
 import numpy as np
 import typer
+from rich import box
 from rich.markup import escape
 from rich.table import Table
 
 from asvops import plots
 from asvops.cli._console import out, print_json
-from asvops.core.thrusters import capability_polar, positively_spans, reach
+from asvops.capability import single_failure_report
+from asvops.core.thrusters import PURE_AXES, capability_polar, positively_spans, reach
 from asvops.profiles import Profile, load_profile
 
 app = typer.Typer(help="Vessel profiles: check geometry and capability.", no_args_is_help=True)
-
-_AXES = (
-    ("surge_forward_N", (1.0, 0.0, 0.0)),
-    ("surge_aft_N", (-1.0, 0.0, 0.0)),
-    ("sway_starboard_N", (0.0, 1.0, 0.0)),
-    ("sway_port_N", (0.0, -1.0, 0.0)),
-    ("yaw_clockwise_Nm", (0.0, 0.0, 1.0)),
-    ("yaw_anticlockwise_Nm", (0.0, 0.0, -1.0)),
-)
 
 
 def capability(profile: Profile) -> dict:
@@ -39,8 +32,40 @@ def capability(profile: Profile) -> dict:
         "B": B.tolist(),
         "positive_span": positively_spans(B, tau_max),
         "tau_bar_net": profile.tau_bar_net,
-        "max_pure": {name: reach(B, tau_max, np.array(u)) for name, u in _AXES},
+        "max_pure": {name: reach(B, tau_max, np.array(u)) for name, u in PURE_AXES},
+        "single_failure": single_failure_report(profile),
     }
+
+
+_FAILURE_COLUMNS = (("surge_forward_N", "fwd"), ("surge_aft_N", "aft"), ("sway_starboard_N", "stbd"),
+                    ("sway_port_N", "port"), ("yaw_clockwise_Nm", "cw"), ("yaw_anticlockwise_Nm", "acw"))
+
+
+def _print_single_failures(report: dict) -> None:
+    sf = report["single_failure"]
+    table = Table(title="Single failures: what is left", box=box.SIMPLE_HEAVY, pad_edge=False, collapse_padding=True,
+                  caption="τ̄_net (26), N; largest pure surge fwd/aft, sway stbd/port (N), yaw cw/acw (N·m)")
+    table.add_column("failure", no_wrap=True)
+    table.add_column("lost", no_wrap=True)
+    table.add_column("spans")
+    table.add_column("τ̄_net", justify="right")
+    for _, head in _FAILURE_COLUMNS:
+        table.add_column(head, justify="right")
+    for case in sf["thrusters"] + sf["controllers"]:
+        table.add_row(escape(case["name"]), escape(", ".join(case["lost"])),
+                      "yes" if case["positive_span"] else "[red]NO[/]", f"{case['tau_bar_net']:.2f}",
+                      *(f"{case['max_pure'][key]:.1f}" for key, _ in _FAILURE_COLUMNS))
+    out.print(table)
+    worst = sf["worst"]
+    if worst["positive_span"]:
+        out.print(f"worst single failure: {escape(worst['name'])}: τ̄_net [bold]{worst['tau_bar_net']:.2f}[/] N "
+                  f"of {sf['intact_tau_bar_net']:.2f} N")
+    else:
+        out.print(f"worst single failure: {escape(worst['name'])} [red]leaves the vessel unable to positively span "
+                  "R³[/] (Assumption 4)")
+        broken = [c["name"] for c in sf["thrusters"] + sf["controllers"] if not c["positive_span"]]
+        if len(broken) > 1:
+            out.print(f"single failures that break the span: {escape(', '.join(broken))}")
 
 
 @app.command("check")
@@ -49,7 +74,8 @@ def check(
     plot: Path | None = typer.Option(None, "--plot", help="Write the capability polar to this PNG file."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
 ) -> None:
-    """Validate PROFILE and print B, the positive-span verdict, τ̄_net and the largest pure forces."""
+    """Validate PROFILE and print B, the positive-span verdict, τ̄_net, the largest pure forces and what is left
+    after each single thruster or motor-controller failure."""
     prof = load_profile(profile)
     report = capability(prof)
     if plot is not None:
@@ -80,5 +106,6 @@ def check(
         unit = "N·m" if name.endswith("Nm") else "N"
         pure.add_row(name.rsplit("_", 1)[0].replace("_", " "), f"{value:.2f} {unit}")
     out.print(pure)
+    _print_single_failures(report)
     if plot is not None:
         out.print(f"Capability polar written to {report['plot']}")

@@ -3,11 +3,19 @@
 The attainable set of net forces is the zonotope  A = {B τ : τ_min ≤ τ ≤ τ_max}  (usually τ_min = 0). Its
 support function in a direction n is closed form, h(n) = Σ_i max(n·B_i τ_max_i, n·B_i τ_min_i), and its facet
 normals are the cross products B_j × B_k, which is what (26) uses.
+
+Single failures (the "worst-case failure" of a DP class 2 consequence analysis): losing a set L of thrusters
+(one thruster, or every thruster of one motor controller) sets τ_max_i = 0 for i ∈ L; the attainable set shrinks
+to A_L = {B τ : 0 ≤ τ ≤ τ_max, τ_i = 0 for i ∈ L}, and :func:`single_failures` reports, per failure,
+Assumption 4, τ̄_net (26) and the largest pure forces of A_L.
 """
 
 from __future__ import annotations
 
 import math
+import operator
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linprog
@@ -16,6 +24,17 @@ from asvops.core._checks import as_array
 from asvops.errors import InputError
 
 _PARALLEL_TOL = 1e-12
+
+#: The six pure force and moment directions (body frame: forward, starboard, clockwise seen from above), keyed as
+#: ``asvops profile check`` reports them. The value along each is the largest pure force (moment) the set reaches.
+PURE_AXES: tuple[tuple[str, tuple[float, float, float]], ...] = (
+    ("surge_forward_N", (1.0, 0.0, 0.0)),
+    ("surge_aft_N", (-1.0, 0.0, 0.0)),
+    ("sway_starboard_N", (0.0, 1.0, 0.0)),
+    ("sway_port_N", (0.0, -1.0, 0.0)),
+    ("yaw_clockwise_Nm", (0.0, 0.0, 1.0)),
+    ("yaw_anticlockwise_Nm", (0.0, 0.0, -1.0)),
+)
 
 
 def thrust_matrix(alpha: np.ndarray, r: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -79,7 +98,11 @@ def positively_spans(B: np.ndarray, tau_max: object | None = None, *, rtol: floa
     """Assumption 4: the columns of B (those that can push, τ_max > 0) positively span R³."""
     B = as_array(B, "B", (3, None))
     tmax = np.ones(B.shape[1]) if tau_max is None else tau_max
-    radius = tau_bar_net(B, tmax)
+    return _spans(B, tmax, tau_bar_net(B, tmax), rtol)
+
+
+def _spans(B: np.ndarray, tmax: object, radius: float, rtol: float = 1e-9) -> bool:
+    """The verdict of :func:`positively_spans` from an already computed τ̄_net ``radius``."""
     scale = float(np.max(np.abs(B) * np.broadcast_to(tmax, (B.shape[1],)))) if B.size else 0.0
     return radius > rtol * max(scale, 1e-300)
 
@@ -95,17 +118,25 @@ def reach(B: np.ndarray, tau_max: object, direction: np.ndarray, tau_min: object
     norm = float(np.linalg.norm(u))
     if norm == 0.0:
         raise InputError("direction: must be non-zero")
-    u = u / norm
+    return _reach(B, tmax, tmin, u / norm)
+
+
+def _reach(B: np.ndarray, tmax: np.ndarray, tmin: np.ndarray, u: np.ndarray) -> float:
+    """The LP of :func:`reach` on checked arguments, ``u`` a unit vector. Thrusters with τ_min = τ_max are
+    constants, not variables: a dead one (both 0) drops out, which keeps the failure analysis's LPs small."""
+    fixed = tmin == tmax
+    offset = B[:, fixed] @ tmax[fixed]
+    B, tmax, tmin = B[:, ~fixed], tmax[~fixed], tmin[~fixed]
     n = B.shape[1]
     # variables [τ_1 … τ_N, t]; maximise t
     c = np.zeros(n + 1)
     c[-1] = -1.0
     A_eq = np.hstack((B, -u[:, None]))
     bounds = [(float(lo), float(hi)) for lo, hi in zip(tmin, tmax)] + [(0.0, None)]
-    res = linprog(c, A_eq=A_eq, b_eq=np.zeros(3), bounds=bounds, method="highs")
+    res = linprog(c, A_eq=A_eq, b_eq=-offset, bounds=bounds, method="highs")
     if res.status != 0:
         raise InputError(f"reach: the LP failed ({res.message})")
-    return float(res.x[-1])
+    return max(0.0, float(res.x[-1]))  # t ≥ 0 is a bound: this only turns HiGHS's −0.0 into 0.0
 
 
 def capability_polar(B: np.ndarray, tau_max: object, n_directions: int = 72) -> tuple[np.ndarray, np.ndarray]:
@@ -113,3 +144,92 @@ def capability_polar(B: np.ndarray, tau_max: object, n_directions: int = 72) -> 
     phi = np.linspace(0.0, 2.0 * math.pi, n_directions, endpoint=False)
     mags = np.array([reach(B, tau_max, np.array([math.cos(p), math.sin(p), 0.0])) for p in phi])
     return phi, mags
+
+
+@dataclass(frozen=True)
+class FailureCase:
+    """What is left after one failure takes out the thrusters ``lost`` (their τ_max set to 0).
+
+    ``positive_span``: Assumption 4 for the survivors. ``tau_bar_net``: τ̄_net (26) of the survivors, the radius of
+    the largest ball about the origin inside A_L (0.0 when they no longer positively span R³). The six ``surge_*``,
+    ``sway_*``, ``yaw_*`` are the largest pure forces (N) and moments (N·m) of A_L along :data:`PURE_AXES`.
+    """
+
+    name: str
+    lost: tuple[int, ...]
+    positive_span: bool
+    tau_bar_net: float
+    surge_forward: float
+    surge_aft: float
+    sway_starboard: float
+    sway_port: float
+    yaw_clockwise: float
+    yaw_anticlockwise: float
+
+    @property
+    def max_pure(self) -> dict[str, float]:
+        """The six pure maxima keyed as :data:`PURE_AXES` (``surge_forward_N`` … ``yaw_anticlockwise_Nm``)."""
+        return {key: getattr(self, key.rsplit("_", 1)[0]) for key, _ in PURE_AXES}
+
+
+def _group(name: object, members: object, n: int) -> tuple[int, ...]:
+    where = f"groups[{name!r}]"
+    if not isinstance(name, str):
+        raise InputError(f"{where}: a failure's name must be a string, got {type(name).__name__}")
+    if isinstance(members, (str, bytes)) or not isinstance(members, Iterable):
+        raise InputError(f"{where}: expected the indices of the thrusters it takes out, got {members!r}")
+    lost = set()
+    for m in members:
+        try:
+            i = operator.index(m)
+        except TypeError:
+            raise InputError(f"{where}: {m!r} is not a thruster index (an integer)") from None
+        if not 0 <= i < n:
+            raise InputError(f"{where}: thruster index {i} out of range; expected 0..{n - 1} (B has {n} columns)")
+        lost.add(i)
+    if not lost:
+        raise InputError(f"{where}: takes out no thruster; expected at least one index")
+    return tuple(sorted(lost))
+
+
+def single_failures(B: np.ndarray, tau_max: object, groups: Mapping[str, Iterable[int]]) -> tuple[FailureCase, ...]:
+    """One :class:`FailureCase` per entry of ``groups`` (failure name → indices of the thrusters it takes out), in
+    the mapping's order.
+
+    For a failure that loses the set L:  τ_max' = τ_max with τ_max'_i = 0 for i ∈ L, and
+
+        positive_span  = Assumption 4 for the columns B_i, i ∉ L (as :func:`positively_spans`),
+        tau_bar_net    = τ̄_net(B, τ_max') by (26), 0.0 when positive_span is false,
+        pure maxima    = max t  s.t.  B τ = t·e,  0 ≤ τ ≤ τ_max'   for each e of :data:`PURE_AXES` (the LP of
+                         :func:`reach`, with the lost thrusters dropped from it).
+
+    Losing more never helps: A_L ⊆ A_L' when L ⊇ L', so a controller's figures are at most those of each of its
+    thrusters. Cost: one vectorised (26) and six small LPs per failure.
+    """
+    B, tmax, tmin = _check_bounds(B, tau_max, None)
+    if not isinstance(groups, Mapping):
+        raise InputError(f"groups: expected a mapping of failure name to thruster indices, got {type(groups).__name__}")
+    n = B.shape[1]
+    axes = [np.array(u) for _, u in PURE_AXES]
+    cases = []
+    for name, members in groups.items():
+        lost = _group(name, members, n)
+        left = tmax.copy()
+        left[list(lost)] = 0.0
+        radius = tau_bar_net(B, left)
+        spans = _spans(B, left, radius)
+        pure = [_reach(B, left, tmin, u) for u in axes]
+        cases.append(FailureCase(name, lost, spans, radius if spans else 0.0, *pure))
+    return tuple(cases)
+
+
+def worst_case(cases: Iterable[FailureCase]) -> FailureCase:
+    """The failure that leaves the smallest τ̄_net: the isotropic capability the vessel keeps whatever single failure
+    happens. Of equals (within 1e-9 of the largest τ̄_net, so that rounding does not pick), the first. One that
+    breaks Assumption 4 (τ̄_net = 0) is always among the worst."""
+    cases = tuple(cases)
+    if not cases:
+        raise InputError("cases: empty; expected at least one FailureCase")
+    values = [c.tau_bar_net for c in cases]
+    limit = min(values) + 1e-9 * max(values)
+    return next(c for c in cases if c.tau_bar_net <= limit)
