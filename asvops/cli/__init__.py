@@ -16,7 +16,7 @@ from asvops.cli import bench
 from asvops.cli import devices
 from asvops.cli import calibrate
 from asvops.cli import replay
-from asvops.cli._console import fail
+from asvops.cli._console import fail, silence_broken_streams
 from asvops.errors import AsvopsError
 
 app = typer.Typer(
@@ -46,3 +46,6 @@ def main(argv: list[str] | None = None) -> None:
         fail(str(exc))
     except KeyboardInterrupt:
         sys.exit(130)
+    except BrokenPipeError:  # the reader went away (``| head``): what it wanted it has; leave quietly
+        silence_broken_streams()
+        sys.exit(0)

@@ -33,7 +33,7 @@ import typer
 from rich.live import Live
 from rich.table import Table
 
-from asvops.cli._console import fail, out, print_json
+from asvops.cli._console import fail, out, print_json, write_line
 from asvops.devices.compass import CompassDriver
 from asvops.devices.gps import GpsDriver
 from asvops.devices.nmea import Fix, Heading, NmeaReader, Reason
@@ -163,7 +163,7 @@ class _Output:
         self.stats.rejects[reason] += 1
         text = raw if isinstance(raw, str) else _text(raw)
         if self.as_json:
-            sys.stderr.write(json.dumps({"reason": reason, "raw": text}) + "\n")
+            write_line(sys.stderr, json.dumps({"reason": reason, "raw": text}))
             sys.stderr.flush()
         elif self.live is None:
             out.print(f"rejected ({reason}): {text}", markup=False, highlight=False, soft_wrap=True)

@@ -17,10 +17,10 @@ import typer
 from rich.live import Live
 from rich.table import Table
 
-from asvops.cli._console import err, out, print_json
+from asvops.cli._console import Terminal, err, out, print_json, silence_broken_streams
 from asvops.errors import AsvopsError
 from asvops.profiles import load_mission, load_profile
-from asvops.runtime.loop import EXIT_SIGINT, EXIT_SIGTERM, MissionRun, Ports, RunConfig, Status
+from asvops.runtime.loop import EXIT_SIGINT, EXIT_SIGTERM, MissionRun, Ports, RunConfig, RunSummary, Status
 
 app = typer.Typer(help="Run a mission on the vessel (or on the built-in mock vessel).", no_args_is_help=True)
 
@@ -211,56 +211,80 @@ def mission(
         # the recording is opened once the ports are known: a run refused before that leaves no file behind
         log_file = open_in_log_dir(log_dir, run_file_name(datetime.now(timezone.utc), m.name))
         log_path = Path(log_file.name)
-        live = None
         tty = sys.stdout.isatty() and not no_dashboard and not as_json
-        last_plain = [0.0]
+        run_box: list[MissionRun] = []
+
+        def lost(why: str) -> None:  # the terminal thread, or the SIGHUP handler
+            if run_box:
+                run_box[0].note("warning", f"dashboard switched off: {why}; the mission goes on")
+
+        terminal = Terminal(on_lost=lost)
+        live = Live(_dashboard(Status()), console=out, auto_refresh=False, transient=False) if tty else None
+        last_plain = [-math.inf]
 
         def progress(stage: str, detail: str, ok: bool) -> None:
-            (out if not as_json else err).print(f"[{'green' if ok else 'red'}]{'✓' if ok else '✗'}[/] {stage:<10} {detail}")
+            console = out if not as_json else err
+            line = f"[{'green' if ok else 'red'}]{'✓' if ok else '✗'}[/] {stage:<10} {detail}"
+            terminal.submit(lambda: console.print(line))
 
-        def status(s: Status) -> None:
+        def status(s: Status) -> None:  # the loop's thread: hand over, never wait
             if live is not None:
-                live.update(_dashboard(s))
+                table = _dashboard(s)
+                terminal.submit(lambda: live.update(table, refresh=True))
             elif not as_json and time.monotonic() - last_plain[0] >= 2.0:
                 last_plain[0] = time.monotonic()
-                out.print(_plain(s), soft_wrap=True)
+                line = _plain(s)
+                terminal.submit(lambda: out.print(line, soft_wrap=True))
 
         def confirm(question: str) -> bool:
             if yes:
                 return True
             if not sys.stdin.isatty():
                 raise AsvopsError("refusing to start real hardware without a terminal to confirm on; pass --yes")
+            terminal.flush()  # what is queued is on the screen before the question
             return typer.confirm(question)
 
         run = MissionRun(RunConfig(mission=m, profile=prof, ports=ports, log_path=log_path, log_file=log_file,
                                    mock=mock, speed=pace, lockstep=virtual,
                                    method=method), on_progress=progress, on_status=status, confirm=confirm)
+        run_box.append(run)
         previous = {}
         for sig, code, name in ((signal.SIGINT, EXIT_SIGINT, "SIGINT"), (signal.SIGTERM, EXIT_SIGTERM, "SIGTERM")):
             previous[sig] = signal.signal(sig, lambda *_a, c=code, n=name: run.request_stop(f"stopped by {n}", c))
+        # a terminal that hangs up (an SSH session that dies) ends the display, not the mission
+        previous[signal.SIGHUP] = signal.signal(signal.SIGHUP, lambda *_a: terminal.lose("the terminal hung up (SIGHUP)"))
         try:
-            if tty:
-                with Live(_dashboard(run.status), console=out, refresh_per_second=4, transient=False) as lv:
-                    live = lv
-                    summary = run.execute()
-            else:
-                summary = run.execute()
+            if live is not None:
+                terminal.submit(live.start)
+            summary = run.execute()
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+            if live is not None:
+                terminal.submit(live.stop)
+            terminal.close()
     finally:
         if virtual is not None:
             virtual.link.close()  # the vessel sees the channel close and stops
         if vessel is not None:
             vessel.close()
+    try:  # also after the display went off: the stream lost may not be this one (--json after a closed stderr)
+        _print_summary(m.name, summary, as_json)
+    except (OSError, ValueError):
+        pass  # that stream is gone too: the recording has the summary
+    silence_broken_streams()
+    raise typer.Exit(summary.exit_code)
+
+
+def _print_summary(name: str, summary: RunSummary, as_json: bool) -> None:
     report = summary.__dict__
     if as_json:
         print_json(report)
     elif summary.cycles == 0:  # stopped before the loop ran: only the reason matters
-        (out if summary.exit_code == 0 else err).print(f"{m.name}: {summary.reason}", soft_wrap=True)
+        (out if summary.exit_code == 0 else err).print(f"{name}: {summary.reason}", soft_wrap=True)
         out.print(f"recording: {summary.recording}")
     else:
-        table = Table(title=f"{m.name}: {summary.reason}",
+        table = Table(title=f"{name}: {summary.reason}",
                       caption="error: estimate − reference; final: the mean over the last 5 s")
         table.add_column("")
         for axis in ("north (m)", "east (m)", "heading (°)"):
@@ -273,4 +297,3 @@ def mission(
                   f"saturated {100 * summary.saturated_fraction:.1f} %, thrust held {100 * summary.hold_fraction:.1f} %")
         out.print(f"faults: {'; '.join(summary.faults) if summary.faults else 'none'}")
         out.print(f"recording: {summary.recording} ({summary.recording_bytes / 1e6:.2f} MB)")
-    raise typer.Exit(summary.exit_code)

@@ -163,14 +163,17 @@ class RunSummary:
 
 class MissionRun:
     """One run of a mission. ``on_progress(step, detail, ok)`` reports pre-flight steps; ``on_status`` gets a
-    :class:`Status` a few times a second; ``confirm(question)`` (hardware only) may refuse the start."""
+    :class:`Status` a few times a second; ``confirm(question)`` (hardware only) may refuse the start.
+
+    A callback that raises is switched off with an event in the recording, and the run goes on: what shows
+    the run must never stop it. ``on_status`` is called on the loop's thread, so it must not block."""
 
     def __init__(self, config: RunConfig, *, on_progress: Callable[[str, str, bool], None] = lambda *a: None,
                  on_status: Callable[[Status], None] = lambda s: None,
                  confirm: Callable[[str], bool] | None = None, status_period_s: float = 0.25) -> None:
         self.config = config
-        self.on_progress = on_progress
-        self.on_status = on_status
+        self.on_progress = self._guarded(on_progress, "the pre-flight report")
+        self.on_status = self._guarded(on_status, "the status display")
         self.confirm = confirm
         self.status_period_s = status_period_s
         ls = config.lockstep
@@ -193,7 +196,24 @@ class MissionRun:
         self._command_seq = 0
         self._preflight_arrivals: list[float] = []
 
-    # -- control from outside (signal handlers) --------------------------------------------------------------
+    def _guarded(self, callback: Callable, what: str) -> Callable:
+        def call(*args) -> None:
+            nonlocal callback
+            if callback is None:
+                return
+            try:
+                callback(*args)
+            except Exception as exc:
+                callback = None
+                self.note("warning", f"{what} failed ({type(exc).__name__}: {exc}) and is switched off; "
+                          "the run goes on")
+        return call
+
+    # -- control from outside (signal handlers, the terminal) ------------------------------------------------
+    def note(self, level: str, text: str) -> None:
+        """An event from outside the loop (any thread): into the recording at the clock's present time."""
+        self._event(level, text)
+
     def request_stop(self, reason: str, exit_code: int) -> None:
         """Stop as soon as possible: the loop wakes, zeroes every thruster and closes the recording."""
         if self._stop_reason is None:
