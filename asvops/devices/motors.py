@@ -34,6 +34,7 @@ class Motors(Protocol):
 
     def command(self, thrust_n: np.ndarray) -> np.ndarray: ...
     def stop_all(self, wait: float = 0.2) -> bool: ...
+    def keep_zero(self) -> None: ...
     def faults(self) -> tuple[bool, ...]: ...
     def events(self) -> list[MotorEvent]: ...
     def last_change(self) -> float | None: ...
@@ -55,6 +56,9 @@ class RoboteqMotors:
     def stop_all(self, wait: float = 0.2) -> bool:
         return self.bank.stop_all(wait)
 
+    def keep_zero(self) -> None:
+        """Nothing to do: the AX3500 writers refresh every channel well inside the watchdog."""
+
     def faults(self) -> tuple[bool, ...]:
         return self.bank.faults()
 
@@ -67,6 +71,9 @@ class RoboteqMotors:
 
     def close(self) -> None:
         self.bank.close()
+
+
+KEEPALIVE_S = 0.25  # a quarter of the controllers' 1 s watchdog
 
 
 class HubMotors:
@@ -86,6 +93,17 @@ class HubMotors:
 
     def stop_all(self, wait: float = 0.2) -> bool:
         return self.hub.stop_all(wait)
+
+    def keep_zero(self) -> None:
+        """While nothing moves (pre-flight, until the first tick), another all-zero frame whenever the last
+        one is a keep-alive period old, so the hub's 1 s watchdog never trips between the pre-flight's zero and
+        the loop's first command. Only zeros: a loop that stops sending thrust must still trip the watchdog."""
+        last = self.hub.last_frame
+        if last is not None and not any(last[1]) and self.hub.clock.now() - last[0] >= KEEPALIVE_S:
+            try:
+                self.hub.send([0] * self.n)
+            except DeviceError:
+                pass  # the pre-flight's own checks report a hub that is gone
 
     def faults(self) -> tuple[bool, ...]:
         status = self.hub.status
@@ -143,6 +161,12 @@ def open_motors(profile, kind: str, urls: Sequence[str], *, tap_for: Callable[[s
                              opener=tapped_opener(tap_for(name), opener), clock=clock, **timing, **settings)
                 controllers.append(ctl)
                 ctl.enter_serial_mode()
+                # its zeros at once: the next controller's serial-mode entry takes half a second, and this
+                # one's 1 s watchdog counts from now
+                for w in wiring:
+                    if w.controller == i:
+                        ctl.set(w.channel, 0, reverse=not w.forward_upper)
+                ctl.start()
             bank = MotorBank(controllers, wiring, maps)
             bank.start()
         except BaseException:

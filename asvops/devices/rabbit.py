@@ -18,6 +18,7 @@ and :meth:`~RabbitHub.events`; neither ever waits on the hub.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from collections import OrderedDict, deque
@@ -206,6 +207,7 @@ class RabbitHub:
         self._buf = bytearray()
         self.char_time_s = (1 + int(bytesize) + (str(parity).upper() != "N") + float(stopbits)) / baudrate
         self.last_sent_at: float | None = None  # when the newest frame had reached the hub (line speed)
+        self.last_frame: tuple[float, tuple[int, ...]] | None = None  # (time written, values) of the newest frame
         self._thread = clock.start_thread(self._read_loop, f"hub-{self.name}")
 
     # ---- the loop's side ---------------------------------------------------------------------------------
@@ -222,6 +224,7 @@ class RabbitHub:
             seq = self._seq
             self._seq = (seq + 1) % SEQ_MODULO
             data = command_frame(seq, values)
+            self.last_frame = (self.clock.now(), tuple(values))
             self._expire(self.clock.now())
             self._pending[seq] = self.clock.now()
             self._pending.move_to_end(seq)
@@ -356,13 +359,15 @@ class RabbitHub:
                                else "hub reports all thruster controllers answering")
                 self._battery, self._fault_bits, self._status_time = msg.battery_volts, msg.fault_bits, now
             elif msg.result == "OK":
+                # the frames written before the one acknowledged (the pending dict keeps write order: two
+                # frames written at the same instant are still one before the other) will not be answered
+                older = list(itertools.takewhile(lambda s: s != msg.seq, self._pending))
                 sent = self._pending.pop(msg.seq, None) if msg.seq is not None else None
                 if sent is None:
                     self._counts["unmatched"] += 1
                     self._note("unmatched", msg.seq, f"OK for frame {msg.seq}, which is not outstanding")
                 else:
-                    # frames older than the one acknowledged will not be answered any more
-                    for old in [s for s, t in self._pending.items() if t <= sent]:
+                    for old in older:
                         del self._pending[old]
                         self._counts["lost"] += 1
                         self._note("lost", old, f"frame {old} not acknowledged before frame {msg.seq}")

@@ -347,6 +347,7 @@ class MissionRun:
             recent = [g for g in good if g[0] >= self.clock.now() - window]
             if len(recent) >= 3 and self.clock.now() - t0 >= window:
                 break
+            self.motors.keep_zero()
             self._stop.wait(0.05)
         recent = [g for g in good if g[0] >= self.clock.now() - window]
         if self._stop.is_set():
@@ -365,6 +366,7 @@ class MissionRun:
         sample = self.compass.latest()
         deadline = self.clock.now() + max(2.0, 3.0 / dev.compass_rate_hz)
         while (sample is None or sample.age > req.max_heading_age_s) and self.clock.now() < deadline:
+            self.motors.keep_zero()
             self._stop.wait(0.05)
             self.clock.settle()
             sample = self.compass.latest()

@@ -120,6 +120,31 @@ def test_acks_are_matched_by_seq_not_by_order():
         hub.close(stop_motors=False)
 
 
+class FrozenClock:
+    """A clock that never moves: every frame is written at the same instant (as in a lockstep tick)."""
+
+    def now(self) -> float:
+        return 5.0
+
+    def __getattr__(self, name):
+        from asvops.clock import MONOTONIC
+        return getattr(MONOTONIC, name)
+
+
+def test_two_frames_written_at_the_same_instant_are_both_acknowledged_in_order():
+    # the loop's last command and the stop's zero in one tick: acknowledging the first must not count the
+    # second as lost because it carries the same write time (it did, and the stop was never acknowledged)
+    hub = RabbitHub("loop://", 2, ack_timeout=5.0, clock=FrozenClock())
+    try:
+        a, b = hub.send([500, 500]), hub.send([0, 0])
+        hub.handle_line(xor_frame(f"PASVA,{a},OK"), 5.0)
+        hub.handle_line(xor_frame(f"PASVA,{b},OK"), 5.0)
+        s = hub.status
+        assert (s.acked, s.lost, s.unmatched, s.last_acked_seq) == (2, 0, 0, b)
+    finally:
+        hub.close(stop_motors=False)
+
+
 def test_err_reply_is_reported(rig):
     emu, _, hub = rig(n=6, hub_n=5)  # profile says 6 thrusters, the hub has 5 motors
     seq = hub.send([1, 2, 3, 4, 5, 6])
