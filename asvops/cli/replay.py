@@ -18,6 +18,7 @@ from typing import Iterator
 
 import typer
 from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
+from rich.markup import escape
 from rich.table import Table
 
 from asvops.cli._console import err, out, print_json
@@ -86,6 +87,8 @@ def _print_summary(s) -> None:
     end = s.end
     ended = (f"ended: {end['reason']} (exit {end['exit_code']})" if end else "no run summary (the run did not "
              "finish writing its recording)")
+    if end and end.get("outcome") == "preflight_failed":
+        ended = f"ended: pre-flight failed (exit {end['exit_code']})"  # what failed is listed below
     run = f"{s.ticks} control ticks" + (f" over {s.run_s:.1f} s" if s.run_s is not None else "")
     out.print(f"duration {s.duration_s:.1f} s, {run}; {ended}", soft_wrap=True)
     if s.plan:
@@ -94,6 +97,17 @@ def _print_summary(s) -> None:
         out.print(f"plan: {p['method']} from ({_fmt(pose[0], 2)} m, {_fmt(pose[1], 2)} m, "
                   f"{_fmt(None if pose[2] is None else math.degrees(pose[2]), 1)}°), "
                   f"{_fmt(p['duration_s'], 1)} s", soft_wrap=True)
+
+    if end and end.get("outcome") == "preflight_failed" and s.ticks == 0:
+        # nothing ran: rates over a recording a few milliseconds long, and saturation of no ticks, mean nothing
+        out.print("[red]pre-flight failed[/]: the mission did not start; what was wrong:")
+        for _, level, text in s.events:
+            if level == "error" and text.startswith("pre-flight: "):
+                out.print(f"  {escape(text[len('pre-flight: '):])}", soft_wrap=True)
+        raw = {name: count for name, count in s.topics.items() if name.startswith("/raw/")}
+        out.print("bytes the devices exchanged: " + (", ".join(f"{n} {c} messages" for n, c in raw.items())
+                                                     if raw else "none"), soft_wrap=True)
+        return
 
     for rp in s.replans:
         out.print(f"re-planned at {rp['t_s']:.1f} s ({rp['reason']}): "

@@ -225,7 +225,10 @@ class LogStats:
             faults = tuple(dict.fromkeys(text for _, lv, text in events if lv in ("warning", "error", "fatal")))
         end_info = None
         if summary is not None:
-            end_info = {"reason": summary.get("reason"), "exit_code": summary.get("exit_code")}
+            code = summary.get("exit_code")
+            outcome = summary.get("outcome") or {0: "completed", 1: "aborted", 3: "preflight_failed",
+                                                  4: "out_of_tolerance"}.get(code, "stopped")  # older recordings
+            end_info = {"reason": summary.get("reason"), "exit_code": code, "outcome": outcome}
         plan = None
         if isinstance(self.plan, dict):  # the fields people see, each a number (or text) or None
             p = self.plan

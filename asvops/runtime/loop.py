@@ -22,6 +22,7 @@ import logging
 import math
 import queue
 import sys
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
@@ -159,6 +160,11 @@ class RunSummary:
     # controller, by the ports' line speeds: median, max, count of fixes (None: no fix changed a command)
     command_latency_s: dict | None = None
     clock: str = "wall"  # the clock the run ran on: "lockstep" (a mock vessel's virtual time) or "wall"
+    outcome: str = ""  # one word for the exit code: see OUTCOMES
+
+
+OUTCOMES = {EXIT_COMPLETED: "completed", EXIT_ABORTED: "aborted", EXIT_PREFLIGHT: "preflight_failed",
+            EXIT_OUT_OF_TOLERANCE: "out_of_tolerance", EXIT_SIGINT: "stopped", EXIT_SIGTERM: "stopped"}
 
 
 class MissionRun:
@@ -304,13 +310,23 @@ class MissionRun:
         progress = self.on_progress
         # build (load the compiled kernel of) the allocator before any port is open: it holds the interpreter
         # for a moment, which the motor drivers' threads must not have to wait out
+        # (numba compiles it on the first run after an install, which takes a while: say so if it does)
+        t0 = time.perf_counter()
+        notice = threading.Timer(1.0, progress, ("allocator", "compiling the allocator (first run only) …", True))
+        notice.daemon = True
+        notice.start()
         self._allocator = make_allocator(prof)
         self._allocator.solve(np.zeros(3))
+        notice.cancel()
+        if time.perf_counter() - t0 > 1.0:
+            progress("allocator", f"compiled in {time.perf_counter() - t0:.0f} s; kept for the next runs", True)
 
         ls = cfg.lockstep
         # lockstep: the readers block until the vessel delivers bytes (close() wakes them), on its clock
+        # a port that is not there yet is retried, and reported with the others below (fail_fast off)
         reading = (dict(clock=ls, opener=ls.opener, read_timeout=None) if ls is not None
                    else dict(clock=self.clock.now))
+        reading["fail_fast"] = False
         self.gps = GpsDriver(cfg.ports.gps, baudrate=dev.gps.baudrate, bytesize=dev.gps.bytesize,
                              parity=dev.gps.parity, stopbits=dev.gps.stopbits, name="gps",
                              require_checksum=dev.gps_require_checksum, queue_size=4096, tap=self._tap("gps"),
@@ -321,16 +337,27 @@ class MissionRun:
         self.gps.start()
         self.compass.start()
         progress("ports", f"GPS {cfg.ports.gps}, compass {cfg.ports.compass}", True)
-        if ls is not None:
-            self.motors = open_motors(prof, cfg.ports.wiring, cfg.ports.motors, tap_for=self._tap, clock=ls,
-                                      opener=ls.opener, virtual_time=True)
-        else:
-            self.motors = open_motors(prof, cfg.ports.wiring, cfg.ports.motors, tap_for=self._tap,
-                                      time_scale=cfg.speed)
-        if not self.motors.stop_all(wait=1.0):  # the drivers' seconds: nothing moves yet, a busy host may be slow
-            raise DeviceError(f"the motor controllers ({cfg.ports.wiring}: {', '.join(cfg.ports.motors)}) did not "
-                              "acknowledge a zero command")
-        progress("motors", f"{cfg.ports.wiring}: {len(cfg.ports.motors)} port(s) echo and acknowledge", True)
+        # every device is checked, and the pre-flight fails once with all that is wrong (a field crew with
+        # three unplugged cables should not find them one run at a time)
+        problems: list[str] = []
+        try:
+            if ls is not None:
+                self.motors = open_motors(prof, cfg.ports.wiring, cfg.ports.motors, tap_for=self._tap, clock=ls,
+                                          opener=ls.opener, virtual_time=True)
+            else:
+                self.motors = open_motors(prof, cfg.ports.wiring, cfg.ports.motors, tap_for=self._tap,
+                                          time_scale=cfg.speed)
+        except DeviceError as exc:
+            self._problem(problems, f"motors: {exc}")
+            progress("motors", str(exc), False)
+        if self.motors is not None:
+            if self.motors.stop_all(wait=1.0):  # the drivers' seconds: nothing moves yet, a busy host is slow
+                progress("motors", f"{cfg.ports.wiring}: {len(cfg.ports.motors)} port(s) echo and acknowledge", True)
+            else:
+                text = (f"the motor controllers ({cfg.ports.wiring}: {', '.join(cfg.ports.motors)}) did not "
+                        "acknowledge a zero command")
+                self._problem(problems, f"motors: {text}")
+                progress("motors", text, False)
 
         # the GPS: fixes of the required quality at the expected rate
         req = prof.safety
@@ -347,32 +374,54 @@ class MissionRun:
             recent = [g for g in good if g[0] >= self.clock.now() - window]
             if len(recent) >= 3 and self.clock.now() - t0 >= window:
                 break
-            self.motors.keep_zero()
+            if not self.gps.connected and self.gps.last_error and self.clock.now() - t0 >= window:
+                break  # no such port (yet): a GPS plugged in during the window is still found
+            self._keep_zero()
             self._stop.wait(0.05)
         recent = [g for g in good if g[0] >= self.clock.now() - window]
         if self._stop.is_set():
             return None
         rate = (len(recent) - 1) / (recent[-1][0] - recent[0][0]) if len(recent) >= 2 and recent[-1][0] > recent[0][0] else 0.0
         if len(recent) < 3 or rate < 0.5 * dev.gps_rate_hz:
-            counts = self.gps.counts
-            raise DeviceError(f"GPS on {cfg.ports.gps}: {len(recent)} good fixes in {window:.1f} s ({rate:.2f}/s; "
-                              f"expected {dev.gps_rate_hz:g}/s with quality >= {req.min_fix_quality}, "
-                              f">= {req.min_satellites} satellites, HDOP <= {req.max_hdop:g}); reader counts {counts}")
-        last = recent[-1][1]
-        progress("gps", f"{rate:.1f} fixes/s, quality {last.quality}, {last.satellites} satellites, HDOP {last.hdop}", True)
+            if not self.gps.connected and self.gps.last_error:
+                text = self.gps.last_error
+            else:
+                text = (f"GPS on {cfg.ports.gps}: {len(recent)} good fixes in {window:.1f} s ({rate:.2f}/s; "
+                        f"expected {dev.gps_rate_hz:g}/s with quality >= {req.min_fix_quality}, "
+                        f">= {req.min_satellites} satellites, HDOP <= {req.max_hdop:g}); reader counts "
+                        f"{self.gps.counts}")
+            self._problem(problems, f"gps: {text}")
+            progress("gps", text, False)
+        else:
+            last = recent[-1][1]
+            progress("gps", f"{rate:.1f} fixes/s, quality {last.quality}, {last.satellites} satellites, "
+                     f"HDOP {last.hdop}", True)
 
         # the compass: fresh
         self.clock.settle()
         sample = self.compass.latest()
         deadline = self.clock.now() + max(2.0, 3.0 / dev.compass_rate_hz)
         while (sample is None or sample.age > req.max_heading_age_s) and self.clock.now() < deadline:
-            self.motors.keep_zero()
+            self._keep_zero()
             self._stop.wait(0.05)
             self.clock.settle()
             sample = self.compass.latest()
         if sample is None or sample.age > req.max_heading_age_s:
-            raise DeviceError(f"compass on {cfg.ports.compass}: no heading newer than {req.max_heading_age_s:g} s")
-        progress("compass", f"{sample.value.degrees:.1f}° {sample.value.reference}, {sample.age:.2f} s old", True)
+            if not self.compass.connected and self.compass.last_error:
+                text = self.compass.last_error
+            else:
+                text = f"compass on {cfg.ports.compass}: no heading newer than {req.max_heading_age_s:g} s"
+            self._problem(problems, f"compass: {text}")
+            progress("compass", text, False)
+        else:
+            progress("compass", f"{sample.value.degrees:.1f}° {sample.value.reference}, {sample.age:.2f} s old",
+                     True)
+        if self._stop.is_set():
+            return None
+        if problems:
+            raise DeviceError(problems[0] if len(problems) == 1 else
+                              f"{len(problems)} devices failed: " + "; ".join(problems))
+        last = recent[-1][1]
 
         if not positively_spans(prof.B, prof.tau_max):
             raise AsvopsError("the thrusters do not positively span R³")
@@ -409,6 +458,14 @@ class MissionRun:
                 raise AsvopsError("start not confirmed")
         self._preflight_arrivals = [t for t, _ in recent]
         return params, state, start
+
+    def _problem(self, problems: list[str], text: str) -> None:
+        problems.append(text)
+        self._event("error", f"pre-flight: {text}")
+
+    def _keep_zero(self) -> None:
+        if self.motors is not None:
+            self.motors.keep_zero()
 
     def _drain(self, device) -> list[Received]:
         self.clock.settle()  # lockstep: whatever arrived by now has been read and queued
@@ -774,7 +831,8 @@ class MissionRun:
                              recording=str(self.config.log_path), recording_bytes=0, within_tolerance=within,
                              command_latency_s=({"median": float(np.median(latencies)), "max": float(max(latencies)),
                                                  "count": len(latencies)} if latencies else None),
-                             clock="lockstep" if self.config.lockstep is not None else "wall")
+                             clock="lockstep" if self.config.lockstep is not None else "wall",
+                             outcome=OUTCOMES.get(exit_code, "stopped"))
         rec = self.recorder
         if rec is not None:
             try:

@@ -5,6 +5,7 @@ own exit code, in the summary, the recording and ``replay log``."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,18 +13,18 @@ from pathlib import Path
 import numpy as np
 
 from _helpers import run_cli
+from asvops.profiles import load_mission
 from asvops.recording import topics as T
 from asvops.recording.reader import open_recording
 
-ROOT = Path(__file__).resolve().parents[2]
 
-
-def mock_run(tmp: Path, mission: str, *mock_args: str) -> tuple[int, dict, Path, str]:
+def mock_run(tmp: Path, mission: str, *mock_args: str, env: dict | None = None) -> tuple[int, dict, Path, str]:
     logs = tmp / "logs"
     cmd = [sys.executable, "-m", "asvops", "run", "mission", mission, "--mock", "--speed", "max", "--no-dashboard",
            "--json", "--log-dir", str(logs), "--mock-arg=--utc0=2026-06-01T12:00:00Z",
            *(f"--mock-arg={a}" for a in mock_args)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
+                          env=None if env is None else {**os.environ, **env})
     assert "Traceback" not in proc.stderr, proc.stderr
     (path,) = logs.glob("*.mcap")
     return proc.returncode, json.loads(proc.stdout), path, proc.stderr
@@ -46,15 +47,22 @@ def test_a_current_beyond_the_vessel_aborts_on_the_tracking_limit_with_thrust_ze
     assert [m for _, _, m in rec.messages([T.RUN_SUMMARY])][-1]["exit_code"] == 1
 
 
-def test_a_mission_that_ends_outside_its_tolerance_has_its_own_exit_code(tmp_path):
-    text = (ROOT / "profiles" / "missions" / "tank-setpoint.toml").read_text()
-    text = text.replace('profile = "usna-tank"', f'profile = "{ROOT / "profiles" / "usna-tank.toml"}"')
+def test_a_mission_that_ends_outside_its_tolerance_has_its_own_exit_code_and_a_first_run_says_it_compiles(tmp_path):
+    shipped = load_mission("tank-setpoint")
+    text = Path(shipped.source).read_text()
+    text = text.replace('profile = "usna-tank"', f'profile = "{shipped.profile().source}"')
     text = text.replace("tolerance_m = 0.1", "tolerance_m = 0.0001\nwarn_error_m = 0.3\nabort_error_m = 1.0")
     text = text.replace("hold_s = 60.0", "hold_s = 10.0")
     mission = tmp_path / "tight.toml"
     mission.write_text(text)
-    code, summary, path, stderr = mock_run(tmp_path, str(mission))
+    # an empty kernel cache, as on the first run after an install: the compile is announced before the ports open
+    code, summary, path, stderr = mock_run(tmp_path, str(mission), env={"NUMBA_CACHE_DIR": str(tmp_path / "nc")})
     assert code == 4, (summary["reason"], stderr[-2000:])
+    lines = stderr.splitlines()
+    compiling = next(i for i, line in enumerate(lines) if "compiling the allocator (first run only)" in line)
+    compiled = next(i for i, line in enumerate(lines) if "allocator  compiled in" in line)
+    ports = next(i for i, line in enumerate(lines) if "✓ ports" in line)
+    assert compiling < compiled < ports
     assert summary["within_tolerance"] is False and summary["exit_code"] == 4
     assert summary["reason"].startswith("mission ended outside its tolerance: final error")
     rec = open_recording(path)
