@@ -173,6 +173,7 @@ def mission(
     method: str = typer.Option("feasible", "--method", help="Trajectory planner: feasible or paper."),
     mock_arg: list[str] = typer.Option([], "--mock-arg", help="Extra argument for the mock vessel (repeatable), e.g. --mock-arg=--fault=30:gps_dropout:5."),
     as_json: bool = typer.Option(False, "--json", help="Print the final summary as one JSON object."),
+    require_redundancy: bool = typer.Option(False, "--require-redundancy", help="Refuse to start a plan that could not be finished after the loss of any one motor controller."),
 ) -> None:
     """Run MISSION: pre-flight checks, then the control loop until the mission ends or it is stopped."""
     m = load_mission(mission_name)
@@ -245,8 +246,8 @@ def mission(
             return typer.confirm(question)
 
         run = MissionRun(RunConfig(mission=m, profile=prof, ports=ports, log_path=log_path, log_file=log_file,
-                                   mock=mock, speed=pace, lockstep=virtual,
-                                   method=method), on_progress=progress, on_status=status, confirm=confirm)
+                                   mock=mock, speed=pace, lockstep=virtual, method=method,
+                                   require_redundancy=require_redundancy), on_progress=progress, on_status=status, confirm=confirm)
         run_box.append(run)
         previous = {}
         for sig, code, name in ((signal.SIGINT, EXIT_SIGINT, "SIGINT"), (signal.SIGTERM, EXIT_SIGTERM, "SIGTERM")):

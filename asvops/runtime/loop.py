@@ -32,6 +32,7 @@ from typing import Callable
 import numpy as np
 
 from asvops import __version__
+from asvops.capability import redundancy
 from asvops.clock import WallClock
 from asvops.core.model import wrap_angle
 from asvops.core.thrusters import positively_spans, tau_bar_net
@@ -111,6 +112,7 @@ class RunConfig:
     preflight_timeout_s: float = 20.0  # clock seconds for the GPS and compass checks
     recorder_factory: Callable[..., object] | None = None  # None: the MCAP recorder
     align_to_gps: bool = True  # move the tick schedule's phase to just after the GPS fixes (PhaseAligner)
+    require_redundancy: bool = False  # refuse a plan that could not be finished after a motor-controller loss
 
 
 @dataclass
@@ -453,6 +455,14 @@ class MissionRun:
         reference = params.reference
         progress("plan", f"{len(reference.legs)} legs, {reference.duration:.0f} s, from ({start[0]:.1f} m, "
                  f"{start[1]:.1f} m, {math.degrees(start[2]):.0f}°)", True)
+        check = redundancy(prof, reference)
+        if check.ok:
+            progress("redundancy", check.text(prof), True)
+        elif cfg.require_redundancy:
+            raise AsvopsError(f"{check.text(prof)}; --require-redundancy refuses to start")
+        else:
+            progress("redundancy", f"{check.text(prof)} (warning; --require-redundancy refuses)", False)
+            self._event("warning", f"not redundant: {check.text(prof)}")
         if not cfg.mock and self.confirm is not None:
             if not self.confirm(f"Start {m.name} on the water with {prof.name}?"):
                 raise AsvopsError("start not confirmed")

@@ -42,6 +42,7 @@ def test_a_current_beyond_the_vessel_aborts_on_the_tracking_limit_with_thrust_ze
     zeroed = next(i for i, e in enumerate(events) if "all thrusters zeroed" in e)
     assert warned < aborted < zeroed
     assert any("thrust limit: the demand has exceeded" in e for e in events)
+    assert events[0].startswith("not redundant: losing controller 0 (M1, M2)")  # pre-flight warned
     commands = [m for _, _, m in rec.messages([T.MOTORS_COMMAND])]
     assert np.all(np.array(commands[-1]["tau_N"]) == 0)
     assert [m for _, _, m in rec.messages([T.RUN_SUMMARY])][-1]["exit_code"] == 1

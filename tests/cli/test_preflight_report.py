@@ -54,3 +54,15 @@ def test_every_missing_device_is_named_at_once_and_the_recording_says_the_missio
     assert "ended: pre-flight failed (exit 3)" in text and "the mission did not start" in text
     assert all(p[len("pre-flight: "):] in " ".join(text.split()) for p in problems)
     assert "rate (Hz)" not in text and "saturated" not in text
+
+
+def test_require_redundancy_refuses_a_plan_a_controller_loss_would_end(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed",
+                           "max", "--no-dashboard", "--json", "--log-dir", str(tmp_path), "--require-redundancy"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 3, proc.stderr[-2000:]
+    summary = json.loads(proc.stdout)
+    assert summary["outcome"] == "preflight_failed" and summary["cycles"] == 0
+    assert summary["reason"] == ("pre-flight failed: losing controller 0 (P1, P2) would leave thrusters that do not "
+                                 "positively span R³: the mission could not be finished after it; "
+                                 "--require-redundancy refuses to start")
