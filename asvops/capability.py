@@ -97,8 +97,11 @@ class RedundancyCheck:
 
 
 def _steady_state(profile: Profile, reference: Reference, step_s: float) -> np.ndarray:
-    n = max(2, int(math.ceil(reference.duration / step_s)) + 1)
-    f = np.array([reference.evaluate(t) for t in np.linspace(0.0, reference.duration, n)])
+    """τ_ss along the legs (a hold asks for no force in still water), every ``step_s`` s and at both ends."""
+    times = [np.zeros(1)]
+    for t0, leg in zip(reference.start_times, reference.legs):
+        times.append(np.linspace(t0, t0 + leg.duration, max(2, int(math.ceil(leg.duration / step_s)) + 1)))
+    f = np.array([reference.evaluate(t) for t in np.concatenate(times)])
     return steady_state_force(profile.body, profile.drag_bound, f[:, 0:3], f[:, 3:6], f[:, 6:9])
 
 

@@ -113,7 +113,7 @@ def test_the_summary_agrees_with_the_loops_own(recording):
     written = dict(loop["recorder"]["topics"], **{T.RUN_SUMMARY: 1})
     assert s.topics == written
     assert len(s.events) == s.topics[T.EVENTS]
-    assert s.end == {"reason": loop["reason"], "exit_code": loop["exit_code"]}
+    assert s.end == {"reason": loop["reason"], "exit_code": loop["exit_code"], "outcome": loop["outcome"]}
     assert len(s.replans) == 1 and s.replans[0]["disabled_thrusters"] == [2, 3]
     assert "P3, P4" in s.replans[0]["reason"] and s.faults == tuple(loop["faults"])
     # GPS distributions, recomputed here from the messages

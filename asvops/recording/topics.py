@@ -332,6 +332,8 @@ SCHEMAS: dict[str, dict] = {
                      "items": {"type": "array", "minItems": 2, "maxItems": 2, "prefixItems": [_EXACT, _EXACT]}},
         "hold": _string("A reason from outside the step to zero thrust (overruns, a motor fault), or null",
                         nullable=True),
+        "manual": _numbers("Joystick: the operator's demanded net force, body frame: surge N, sway N, yaw N·m "
+                           "(absent when the tracking controller decides)", 3),
     }, required=["t", "fixes", "headings"]),
     PLAN: _object(PLAN, "The trajectory as planned at the start: what replay needs to rebuild the reference", {
         "t_start": _number("Loop time at which the reference starts, s", nullable=False),
@@ -349,6 +351,8 @@ SCHEMAS: dict[str, dict] = {
                                "description": "Thrusters left out of the allocation (lost), 0-based"},
         "time_limit_s": _number("Mission time left at t_start, s (null: none)"),
         "reason": _string("Why this plan was made: the start, or a thruster loss"),
+        "station_keeping": _boolean("The reference holds start_pose until the run is stopped (joystick h, "
+                                    "--hold-at-end); absent otherwise"),
     }, required=("t_start", "start_pose", "method", "origin_lat", "origin_lon", "north", "declination_deg",
                  "duration_s")),
     SUMMARY: _object(SUMMARY, "Written once, when the run ends", {
@@ -598,7 +602,8 @@ def _field(item: Any, name: str, index: int) -> Any:
     return getattr(item, name) if hasattr(item, name) else item[index]
 
 
-def step_inputs(t: float, fixes: Iterable[Any] = (), headings: Iterable[Any] = (), hold: str | None = None) -> dict:
+def step_inputs(t: float, fixes: Iterable[Any] = (), headings: Iterable[Any] = (), hold: str | None = None,
+                manual: Sequence[float] | None = None) -> dict:
     """An ``asvops.StepInputs``. ``fixes`` are objects with ``t, north, east, quality, satellites, hdop`` (the
     runtime's ``Fix``) or sequences in that order; ``headings`` have ``t, psi``. Floats are kept exactly
     (non-finite ones as strings, see the module docstring)."""
@@ -610,7 +615,10 @@ def step_inputs(t: float, fixes: Iterable[Any] = (), headings: Iterable[Any] = (
                    int(_field(f, "quality", 3)), None if sats is None else int(sats),
                    None if hdop is None else _exact(hdop)])
     hd = [[_exact(_field(h, "t", 0)), _exact(_field(h, "psi", 1))] for h in headings]
-    return {"t": _exact(t), "fixes": fx, "headings": hd, "hold": hold}
+    out = {"t": _exact(t), "fixes": fx, "headings": hd, "hold": hold}
+    if manual is not None:
+        out["manual"] = [float(x) for x in manual]
+    return out
 
 
 def decode_step_inputs(message: Mapping) -> tuple[float, list[tuple], list[tuple]]:
@@ -636,7 +644,7 @@ def run_summary(duration_s: float | None, reason: str, exit_code: int | None,
 def plan(t_start: float, start_pose: Any, method: str, origin_lat: float, origin_lon: float, north: str,
          declination_deg: float, duration_s: float, *, first_waypoint: int = 0,
          holds_s: Iterable[float] | None = None, disabled_thrusters: Iterable[int] = (),
-         time_limit_s: float | None = None, reason: str = "start") -> dict:
+         time_limit_s: float | None = None, reason: str = "start", station_keeping: bool = False) -> dict:
     """An ``asvops.Plan``: the measured start pose and frame the run's reference was planned from; a re-plan
     (a thruster lost) adds which waypoints and holds remain, the thrusters left out and the time left."""
     out = {"t_start": float(t_start), "start_pose": _floats(start_pose, "start_pose", 3), "method": str(method),
@@ -647,4 +655,6 @@ def plan(t_start: float, start_pose: Any, method: str, origin_lat: float, origin
            "reason": str(reason)}
     if holds_s is not None:
         out["holds_s"] = _floats(list(holds_s), "holds_s")
+    if station_keeping:
+        out["station_keeping"] = True
     return out

@@ -61,7 +61,8 @@ def rerun(setup: Setup, ticks: Iterable[RecordedTick], *, batch: int = 256) -> I
         state, out = step(params, state, rt.inputs, rt.t)
         dt = perf() - t0
         pending.append((rt, out, out.tau if out.abort is None else zero, dt, params))
-        stop = out.abort is not None or out.phase.kind == "done"
+        # a --hold-at-end run went on keeping station after its mission was done (its plan is in the recording)
+        stop = out.abort is not None or (out.phase.kind == "done" and not setup.hold_at_end)
         if stop or len(pending) >= batch:
             yield from _with_commands(setup, pending)
             pending = []

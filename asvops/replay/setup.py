@@ -24,7 +24,7 @@ from asvops.profiles import Mission, Profile, load_profile, parse_mission, parse
 from asvops.recording import topics as T
 from asvops.recording.reader import Recording
 from asvops.replay.summary import _recorded_rate
-from asvops.runtime.config import build_run, replan
+from asvops.runtime.config import build_run, replan, station_keeping
 from asvops.runtime.step import StepParams, StepState
 
 ALLOCATOR_METHODS = ("active_set", "clarabel", "bvls")
@@ -59,6 +59,7 @@ class Setup:
     recorded_rate_hz: float = math.nan  # the recorded loop's rate (the ticks are the recorded ones)
     waypoints_ned: np.ndarray | None = None  # the mission's waypoints in the recorded frame, for re-plans
     method: str = "feasible"  # the planner
+    hold_at_end: bool = False  # the run kept station at the last waypoint after the mission (--hold-at-end)
 
     def initial_state(self) -> StepState:
         return self.state0
@@ -86,6 +87,8 @@ class Setup:
         if start.shape != (3,) or not 0 <= first < len(self.waypoints_ned) or any(i >= self.params.allocator.n
                                                                                  for i in lost):
             raise RecordingError(f"a re-plan in the recording does not fit the mission and profile: {plan}")
+        if plan.get("station_keeping") is True:  # joystick h, --hold-at-end: hold the plan's pose
+            return station_keeping(self.profile, params, start, t_start, method=self.method), state
         try:
             return replan(self.profile, params, state, waypoints_ned=self.waypoints_ned[first:], holds=holds,
                           start_pose=start, t_start=t_start, time_limit_s=time_limit, lost=lost,
@@ -392,5 +395,6 @@ def load_setup(recording: Recording, *, profile: str | Path | None = None, setti
                  maps=thrust_maps(prof.thrusters), wiring=str(wiring), plan=dict(plan), start_pose=start_pose,
                  frame=frame, allocator_method=alloc, disabled=disabled, overrides=tuple(overrides),
                  profile_file=(Path(prof_name).name, bytes(raw)), mission_file=(m_name, bytes(m_raw)),
+                 hold_at_end=recording.metadata.get("hold_at_end") == "true",
                  recorded_thrusters=recorded_n, recorded_rate_hz=recorded_rate, waypoints_ned=waypoints,
                  method=method_used)

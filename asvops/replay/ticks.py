@@ -73,8 +73,14 @@ def _decode_inputs(msg: Mapping, where: str) -> tuple[float, Inputs]:
     except InputError as exc:
         raise RecordingError(f"{where}: {exc}") from None
     hold = msg.get("hold")
+    manual = msg.get("manual")  # joystick: the operator's demand
+    if manual is not None:
+        if not (isinstance(manual, list) and len(manual) == 3
+                and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in manual)):
+            raise RecordingError(f"{where}: 'manual' is not three numbers: {manual!r}")
+        manual = (float(manual[0]), float(manual[1]), float(manual[2]))
     return t, Inputs(tuple([Fix(*f) for f in fixes]), tuple([HeadingFix(*h) for h in headings]),
-                     hold if isinstance(hold, str) else None)
+                     hold if isinstance(hold, str) else None, manual)
 
 
 def _number_or_none(x: object) -> bool:

@@ -104,6 +104,19 @@ def alarm_limits(mission: Mission) -> AlarmLimits:
                        saturation_s=mission.saturation_warn_s)
 
 
+STATION_KEEPING_S = 1e9  # the hold of a station-keeping reference: until the run is stopped
+
+
+def station_keeping(profile: Profile, params: StepParams, pose: np.ndarray, t_start: float, *,
+                    method: str = "feasible") -> StepParams:
+    """The step's parameters holding ``pose`` from ``t_start`` on with the tracking controller (station
+    keeping, as DP's), with the thrusters the allocation has now and no time limit."""
+    pose = np.asarray(pose, dtype=np.float64)
+    reference = plan_mission(profile, pose[None, :], [STATION_KEEPING_S], pose, method,
+                             tau_max=params.allocator.tau_max)
+    return replace(params, reference=reference, t_start=t_start, time_limit_s=math.inf)
+
+
 def initial_d_hat(profile: Profile, spec: str | np.ndarray = "profile") -> np.ndarray:
     """d̂(0): ``"profile"`` (the profile's drag, clipped to d̄), ``"zero"``, or ten numbers."""
     if isinstance(spec, str):

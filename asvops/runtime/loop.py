@@ -48,7 +48,9 @@ from asvops.profiles import Mission, Profile
 from asvops.runtime import records
 from asvops.runtime.clock import PhaseAligner
 from asvops.runtime.lockstep import LockstepClock
-from asvops.runtime.config import build_run, make_allocator, remaining_mission, replan
+from asvops.runtime.config import (STATION_KEEPING_S, build_run, make_allocator, remaining_mission, replan,
+                                   station_keeping)
+from asvops.runtime.operator import MANUAL, STOP, Operator
 from asvops.runtime.intake import LineWatch, heading_fix, position_fix
 from asvops.runtime.summary import tracking_errors
 from asvops.runtime.step import Inputs, StepOutput, step
@@ -113,6 +115,8 @@ class RunConfig:
     recorder_factory: Callable[..., object] | None = None  # None: the MCAP recorder
     align_to_gps: bool = True  # move the tick schedule's phase to just after the GPS fixes (PhaseAligner)
     require_redundancy: bool = False  # refuse a plan that could not be finished after a motor-controller loss
+    operator: Operator | None = None  # joystick mode: the operator's demand or station keeping, no mission plan
+    hold_at_end: bool = False  # keep station at the last waypoint until stopped, instead of ending the run
 
 
 @dataclass
@@ -140,6 +144,7 @@ class Status:
     degraded: str | None = None  # thrusters lost: what capability is left
     recording: str = ""
     recording_bytes: int = 0
+    operator: str = ""  # joystick mode: the demand (with its limit) or station keeping
 
 
 @dataclass
@@ -274,6 +279,10 @@ class MissionRun:
                     "start_time": start_utc.isoformat(), "mode": "mock" if cfg.mock else "hardware",
                     "speed": "max" if math.isinf(cfg.speed) else repr(cfg.speed),
                     "clock": "lockstep" if cfg.lockstep is not None else "wall", "wiring": cfg.ports.wiring, "rate_hz": repr(cfg.profile.rate_hz)}
+        if cfg.hold_at_end:
+            metadata["hold_at_end"] = "true"  # the rerun goes on past the mission's end, as this run did
+        if cfg.operator is not None:
+            metadata["mode_of_control"] = "joystick"
         self.recorder = factory(cfg.log_file if cfg.log_file is not None else cfg.log_path, metadata=metadata,
                                 attachments=attachments)
         self.status.recording = str(cfg.log_path)
@@ -450,13 +459,24 @@ class MissionRun:
         self._waypoints = m.waypoints_ned(self.frame)
         self._holds = self._holds_now = [float(w.hold_s) for w in m.waypoints]
         self._first = 0  # the first mission waypoint of the current plan
-        params, state = build_run(prof, m, start, waypoints_ned=self._waypoints, holds=self._holds,
-                                  method=cfg.method, allocator=self._allocator)
+        if cfg.operator is None:
+            params, state = build_run(prof, m, start, waypoints_ned=self._waypoints, holds=self._holds,
+                                      method=cfg.method, allocator=self._allocator)
+        else:  # joystick: no mission to plan; 'h' keeps station wherever the operator has driven the vessel
+            params, state = build_run(prof, m, start, waypoints_ned=start[None, :], holds=[STATION_KEEPING_S],
+                                      method=cfg.method, allocator=self._allocator)
+            params = replace(params, time_limit_s=math.inf)
         reference = params.reference
-        progress("plan", f"{len(reference.legs)} legs, {reference.duration:.0f} s, from ({start[0]:.1f} m, "
-                 f"{start[1]:.1f} m, {math.degrees(start[2]):.0f}°)", True)
-        check = redundancy(prof, reference)
-        if check.ok:
+        if cfg.operator is not None:
+            progress("joystick", f"at ({start[0]:.1f} m, {start[1]:.1f} m, {math.degrees(start[2]):.0f}°); the "
+                     "operator drives, zero thrust until a key", True)
+        else:
+            progress("plan", f"{len(reference.legs)} legs, {reference.duration:.0f} s, from ({start[0]:.1f} m, "
+                     f"{start[1]:.1f} m, {math.degrees(start[2]):.0f}°)", True)
+        check = redundancy(prof, reference) if cfg.operator is None else None  # joystick: no plan to check
+        if check is None:
+            pass
+        elif check.ok:
             progress("redundancy", check.text(prof), True)
         elif cfg.require_redundancy:
             raise AsvopsError(f"{check.text(prof)}; --require-redundancy refuses to start")
@@ -468,6 +488,20 @@ class MissionRun:
                 raise AsvopsError("start not confirmed")
         self._preflight_arrivals = [t for t, _ in recent]
         return params, state, start
+
+    def _station_keep(self, params, pose: np.ndarray, tick: float, why: str):
+        """Hold ``pose`` from ``tick`` on with the tracking controller (station keeping), with the thrusters
+        the allocation has now, recorded as a plan."""
+        cfg, f = self.config, self.frame
+        params = station_keeping(cfg.profile, params, pose, tick, method=cfg.method)
+        lost = [i for i, x in enumerate(params.allocator.tau_max) if x == 0.0]
+        self._write(records.PLAN, tick, records.plan(tick, pose.tolist(), cfg.method, f.lat0, f.lon0, f.north,
+                                                     f.declination_deg, params.reference.duration, reason=why,
+                                                     holds_s=[STATION_KEEPING_S], disabled_thrusters=lost,
+                                                     station_keeping=True))
+        self._event("info", f"station keeping at ({pose[0]:.1f} m, {pose[1]:.1f} m, "
+                    f"{math.degrees(pose[2]) % 360:.0f}°): {why}", tick)
+        return params
 
     def _problem(self, problems: list[str], text: str) -> None:
         problems.append(text)
@@ -522,6 +556,9 @@ class MissionRun:
         last_commands: np.ndarray | None = None
         exit_code, reason = EXIT_COMPLETED, "mission complete"
         zero = np.zeros(prof.B.shape[1])
+        operator = cfg.operator
+        holds_asked = 0  # the operator's 'h' presses acted on
+        holding_at_end: float | None = None  # --hold-at-end: when the mission was done and station keeping began
         # the schedule is t_k = anchor + k·T; only the anchor moves, to put ticks just after the fixes arrive
         anchor = t_start
         # a fix arriving in the last quarter period before its tick starts the tick (_wait_for_tick); the
@@ -614,7 +651,26 @@ class MissionRun:
                 self.motors.stop_all(wait=0.0)
                 self._event("error", f"abort: {reason}", tick)
                 break
-            inputs = Inputs(tuple(fixes), tuple(headings), hold)
+            manual = None
+            if operator is not None:
+                command = operator.poll()
+                if command.mode == STOP:
+                    reason = "stopped by the operator"
+                    self._event("info", reason, tick)
+                    break
+                if command.hold_count != holds_asked:
+                    holds_asked = command.hold_count
+                    here = last_out.estimate.p if last_out is not None and last_out.estimate is not None else start
+                    params = self._station_keep(params, np.array(here, dtype=float), tick, "the operator pressed h")
+                if command.mode == MANUAL:
+                    manual = command.demand
+                    self.status.operator = (f"manual: surge {manual[0]:+.1f} N, sway {manual[1]:+.1f} N, yaw "
+                                            f"{manual[2]:+.1f} N·m (τ̄_net {prof.tau_bar_net:.1f} N)")
+                else:
+                    p_d = params.reference.sample(0.0).p_d
+                    self.status.operator = (f"station keeping at N {p_d[0]:.1f} m, E {p_d[1]:.1f} m, "
+                                            f"ψ {math.degrees(p_d[2]) % 360:.0f}°")
+            inputs = Inputs(tuple(fixes), tuple(headings), hold, manual)
             t0 = time.perf_counter()
             state, out = step(params, state, inputs, tick)
             step_s = time.perf_counter() - t0
@@ -638,7 +694,7 @@ class MissionRun:
             held += out.hold is not None
             if out.allocation is not None and np.any(out.allocation.saturated):
                 saturated += 1
-            if out.estimate is not None:
+            if out.estimate is not None and manual is None:
                 e = out.estimate.p - out.reference.p_d
                 e[2] = wrap_angle(float(e[2]))
                 errors.append(e)
@@ -647,7 +703,11 @@ class MissionRun:
                 self.motors.stop_all(wait=0.0)
                 break
             if out.phase.kind == "done":
-                break
+                if not cfg.hold_at_end:
+                    break
+                holding_at_end = tick
+                params = self._station_keep(params, np.array(out.reference.p_d, dtype=float), tick,
+                                            "the mission is done (--hold-at-end): until stopped")
             # timing: an overrun is a cycle whose work ran past the next tick
             done = self.clock.now()
             if done > scheduled + period:
@@ -670,8 +730,13 @@ class MissionRun:
             k += 1
         if self._stop.is_set() and self._stop_reason is not None:
             reason, exit_code = self._stop_reason
+            if holding_at_end is not None and exit_code in (EXIT_SIGINT, EXIT_SIGTERM):
+                # stopping the final station keeping is how such a run ends: the mission's verdict stands
+                self._event("info", f"station kept at the last waypoint for {tick - holding_at_end:.1f} s, "
+                            f"then {reason}", tick)
+                exit_code, reason = EXIT_COMPLETED, "mission complete"
         self._stop_everything()
-        if exit_code == EXIT_COMPLETED:
+        if exit_code == EXIT_COMPLETED and operator is None:
             exit_code, reason = self._verdict(errors)
         self._event("info" if exit_code == 0 else "warning", f"run ended: {reason}")
         return self._finish(exit_code, reason, errors, cycles, missed, saturated, held, faults, latencies)
@@ -760,13 +825,14 @@ class MissionRun:
         s = self.status
         s.t = out.t
         ph = out.phase
-        s.phase = ph.text
+        s.phase = ph.text if self.config.operator is None else "joystick"
         s.hold = out.hold
         if out.estimate is not None:
             p = out.estimate.p
             s.pose = (float(p[0]), float(p[1]), float(p[2]))
             e = p - out.reference.p_d
-            s.error = (float(e[0]), float(e[1]), wrap_angle(float(e[2])))
+            manual = self.config.operator is not None and self.config.operator.poll().mode == MANUAL
+            s.error = None if manual else (float(e[0]), float(e[1]), wrap_angle(float(e[2])))  # no reference
             s.gps_age = out.estimate.position_age
             s.compass_age = out.estimate.heading_age
         if out.control is not None:

@@ -45,7 +45,7 @@ def location_fix(t_ns: int, fix, sigma_m: float) -> dict:
 
 
 def step_inputs(t: float, inputs) -> dict:
-    return T.step_inputs(t, inputs.fixes, inputs.headings, inputs.hold)
+    return T.step_inputs(t, inputs.fixes, inputs.headings, inputs.hold, inputs.manual)
 
 
 def estimate(est) -> dict:

@@ -31,6 +31,8 @@ from asvops.core.trajectory import Phase, Reference, ReferenceSample
 from asvops.runtime.alarms import NO_ALARMS, AlarmLimits, AlarmState, check_alarms
 
 _EMPTY: tuple = ()
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,6 +62,7 @@ class Inputs:
     fixes: tuple[Fix, ...] = _EMPTY
     headings: tuple[HeadingFix, ...] = _EMPTY
     hold: str | None = None  # a reason from outside the step to zero thrust (loop overruns, a motor fault)
+    manual: tuple[float, float, float] | None = None  # the operator's τ_net (body frame: N, N, N·m), joystick
 
 
 @dataclass(frozen=True)
@@ -217,8 +220,12 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
     if estimate is not None:
         # compute the allocation even when holding: the record shows what the loop would have done
         frozen = hold is not None or abort is not None
-        ctrl_state, control = control_step(params.controller, state.controller, estimate.p, estimate.nu,
-                                           reference, dt, freeze=frozen)
+        if inputs.manual is None:
+            ctrl_state, control = control_step(params.controller, state.controller, estimate.p, estimate.nu,
+                                               reference, dt, freeze=frozen)
+        else:  # joystick: the operator's demand replaces the tracking law; d̂ is kept as it is
+            control = ControlOutput(np.array(inputs.manual, dtype=np.float64), _ZERO3, _ZERO3, _ZERO3,
+                                    state.controller.d_hat, False)
         allocation = params.allocator.solve(control.tau_net, tau0=state.tau)
         if (params.freeze_when_unattainable and not frozen and control.adapted
                 and allocation.residual > params.unattainable_residual):
@@ -226,7 +233,7 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
         adapted = ctrl_state is not state.controller
         tau_prev = allocation.tau
     alarms = state.alarms
-    if estimate is not None and hold is None and abort is None and allocation is not None:
+    if estimate is not None and hold is None and abort is None and allocation is not None and inputs.manual is None:
         e = estimate.p - reference.p_d
         alarms, alarm_events, abort = check_alarms(params.alarms, alarms, t, tr, math.hypot(e[0], e[1]),
                                                    abs(wrap_angle(float(e[2]))),

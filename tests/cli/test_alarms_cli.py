@@ -71,3 +71,42 @@ def test_a_mission_that_ends_outside_its_tolerance_has_its_own_exit_code_and_a_f
                for _, _, m in rec.messages([T.EVENTS]))
     result = run_cli("replay", "log", path)
     assert "outside its tolerance" in result.output and "exit 4" in result.output
+
+
+def test_hold_at_end_keeps_station_at_the_last_waypoint_until_ctrl_c_then_ends_with_the_missions_verdict(tmp_path):
+    import re
+    import signal
+
+    from _helpers import wait_until
+
+    logs = tmp_path / "logs"
+    proc = subprocess.Popen([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--mock", "--speed",
+                             "max", "--no-dashboard", "--hold-at-end", "--log-dir", str(logs),
+                             "--mock-arg=--utc0=2026-06-01T12:00:00Z"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+
+    def past(t: float) -> bool:  # the plain status lines: "t=   75.1s …"
+        line = proc.stdout.readline()
+        lines.append(line)
+        m = re.match(r"t= *([0-9.]+)s", line)
+        return bool(m) and float(m.group(1)) > t
+
+    try:
+        wait_until(lambda: past(120.0), timeout=300, message=lambda: "".join(lines[-20:]))  # the plan is 85 s
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, (stdout[-2000:], stderr[-2000:])
+    (path,) = logs.glob("*.mcap")
+    rec = open_recording(path)
+    events = [m["message"] for _, _, m in rec.messages([T.EVENTS])]
+    keeping = [e for e in events if e.startswith("station keeping at") and "--hold-at-end" in e]
+    assert len(keeping) == 1
+    assert any(e.startswith("station kept at the last waypoint for ") and e.endswith("then stopped by SIGINT")
+               for e in events)
+    assert events[-1] == "run ended: mission complete"
+    plans = [m for _, _, m in rec.messages([T.RUN_PLAN])]
+    assert plans[-1]["station_keeping"] is True
+    assert np.allclose(plans[-1]["start_pose"][:2], [2.0, 3.0])  # the last waypoint, not where the vessel was
