@@ -5,8 +5,14 @@ physical drag (linear + quadratic through the origin, both >= 0) to speed/force 
 physical coefficients and their bounds into a profile file, leaving every other byte of it as it was.
 
 Field run: ``asvops calibrate drag --from-log RUN.mcap`` identifies the ten coefficients from the recorded
-pose and thrust commands (:func:`asvops.core.drag.identify_drag`) and sets them beside the profile's values
-and the run's final adaptive estimate d̂.
+thrust commands and the measurements the loop received (:func:`asvops.core.drag.identify_drag`) and sets them
+beside the profile's values and the run's final adaptive estimate d̂. The velocity (``--velocity-from pose``,
+the default) is smoothed offline from the fixes and compass headings of ``/loop/inputs``
+(:func:`asvops.core.drag.smooth_track`), each timed by the start of its sentence (its arrival less the
+sentence's line time at the profile's serial settings); without them, the estimator's pose track
+(``/state/estimate``) is differentiated instead; ``nu`` takes the estimator's velocity. The noise of that
+velocity is estimated from the data and reported, every coefficient is fitted >= 0, and a coefficient the run
+does not pin down says why: the noise, the excitation or the model. Units go with every number.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import typer
 from rich.table import Table
 
 from asvops import plots
+from asvops.catalog import complete_profile
 from asvops.cli._console import err, out, print_json
 from asvops.core.drag import (
     AXES,
@@ -334,15 +341,68 @@ def _floats_or_none(values: Any, n: int) -> np.ndarray | None:
     return a if np.all(np.isfinite(a)) else None
 
 
+_HEADING_TYPES = (b"HDM", b"HDT", b"HDG")
+_FIX_TYPES = (b"GGA", b"RMC")
+
+
+def _sentence_lengths(chunks: list[bytes], kinds: tuple[bytes, ...]) -> list[int]:
+    """Byte lengths ($ … LF) of the sentences of ``kinds`` in a device's received bytes."""
+    data = b"".join(chunks)
+    lengths = []
+    for line in data.split(b"\n"):
+        i = line.rfind(b"$")
+        if i >= 0 and line[i + 3:i + 6] in kinds:
+            lengths.append(len(line) - i + 1)  # with the LF
+    return lengths
+
+
+def _line_time(lengths: list[int], port) -> float:
+    """How long the median sentence of ``lengths`` takes on the wire at the port's settings (s): a start bit,
+    the data bits, a parity bit unless none, the stop bits, per byte."""
+    if not lengths or port is None:
+        return 0.0
+    bits = 1 + port.bytesize + (0 if str(port.parity).upper() == "N" else 1) + port.stopbits
+    return float(np.median(lengths)) * bits / port.baudrate
+
+
 def read_run(path: Path, profile: Profile | None) -> dict[str, Any]:
-    """The arrays :func:`identify_drag` needs from a recording, and what else the report shows."""
+    """The arrays :func:`identify_drag` needs from a recording, and what else the report shows: the commands
+    (``/motors/command``), the estimator's pose and ν (``/state/estimate``), the measurements as the loop
+    received them (``/loop/inputs``: fixes in the mission frame, compass headings), the reference's peak speeds
+    (``/control/reference``), the raw bytes' sentence lengths (``/raw/gps/rx``, ``/raw/compass/rx``) and the last
+    adaptive estimate d̂ (``/control/tracking``)."""
+    import base64
+    import binascii
+
     rec = open_recording(path)
     prof = profile if profile is not None else _profile_from_recording(rec, path)
     n_thr = prof.B.shape[1]
     est, cmd, held = {}, {}, {}
+    fixes, headings, raw = [], [], {"gps": [], "compass": []}
+    ref_speed, ref_rate = 0.0, 0.0
     d_hat = None
-    for topic, _, m in rec.messages([T.STATE_ESTIMATE, T.MOTORS_COMMAND, T.CONTROL_TRACKING]):
-        if not isinstance(m, dict) or not isinstance(m.get("t"), (int, float)):
+    topics = [T.STATE_ESTIMATE, T.MOTORS_COMMAND, T.CONTROL_TRACKING, T.LOOP_INPUTS, T.CONTROL_REFERENCE,
+              T.raw_topic("gps", "rx"), T.raw_topic("compass", "rx")]
+    for topic, _, m in rec.messages(topics):
+        if not isinstance(m, dict):
+            continue
+        if topic.startswith("/raw/"):
+            chunks = raw[topic.split("/")[2]]
+            if len(chunks) < 4000:  # a few thousand chunks hold enough sentences to measure
+                try:
+                    chunks.append(base64.b64decode(m.get("data_base64") or ""))
+                except (binascii.Error, TypeError, ValueError):
+                    pass
+            continue
+        if topic == T.LOOP_INPUTS:
+            try:
+                _, f, h = T.decode_step_inputs(m)
+            except AsvopsError:
+                continue
+            fixes.extend(x[:3] for x in f if x[3] > 0 and math.isfinite(x[1]) and math.isfinite(x[2]))
+            headings.extend(x for x in h if math.isfinite(x[0]) and math.isfinite(x[1]))
+            continue
+        if not isinstance(m.get("t"), (int, float)):
             continue
         t = float(m["t"])
         if topic == T.STATE_ESTIMATE:
@@ -357,6 +417,10 @@ def read_run(path: Path, profile: Profile | None) -> dict[str, Any]:
             tau = _floats_or_none(tau, n_thr)
             if tau is not None:
                 cmd[t] = tau
+        elif topic == T.CONTROL_REFERENCE:
+            v = _floats_or_none(m.get("p_d_dot"), 3)
+            if v is not None:
+                ref_speed, ref_rate = max(ref_speed, math.hypot(v[0], v[1])), max(ref_rate, abs(v[2]))
         else:
             held[t] = m.get("hold") is not None
             dh = m.get("d_hat")
@@ -372,18 +436,70 @@ def read_run(path: Path, profile: Profile | None) -> dict[str, Any]:
     pose = np.array([est[k][0] if k in est else np.zeros(3) for k in t])
     nu = np.array([est[k][1] if k in est else np.zeros(3) for k in t])
     tau_net = np.array([cmd[k] for k in t]) @ prof.B.T
+    # a measurement is stamped when its sentence has arrived, one sentence's line time after it was taken
+    delays = {"gps": _line_time(_sentence_lengths(raw["gps"], _FIX_TYPES), prof.devices.gps),
+              "compass": _line_time(_sentence_lengths(raw["compass"], _HEADING_TYPES), prof.devices.compass)}
     return {"recording": rec, "profile": prof, "t": t, "pose": pose, "nu": nu, "tau_net": tau_net, "use": use,
-            "held": int(sum(1 for k in t if held.get(k))), "d_hat": d_hat}
+            "held": int(sum(1 for k in t if held.get(k))), "d_hat": d_hat,
+            "fixes": np.array(fixes, dtype=float).reshape(-1, 3), "headings": np.array(headings, dtype=float).reshape(-1, 2),
+            "delays": delays, "reference_peak": (ref_speed, ref_rate)}
 
 
-def log_report(path: Path, run: dict[str, Any], ident: DragIdentification, source: str) -> dict[str, Any]:
+def velocity_track(run: dict[str, Any]) -> Any:
+    """ν smoothed offline from the recorded fixes and headings (:func:`asvops.core.drag.smooth_track`, a
+    :class:`~asvops.core.drag.VelocityTrack`), each measurement timed by when its sentence began (its arrival
+    minus the sentence's line time); None when the recording has too few measurements for it."""
+    from asvops.core.drag import smooth_track
+
+    fixes, headings = run["fixes"], run["headings"]
+    if fixes.shape[0] < 5 or headings.shape[0] < 5:
+        return None
+    try:
+        return smooth_track(run["t"], fixes[:, 0] - run["delays"]["gps"], fixes[:, 1:3],
+                            headings[:, 0] - run["delays"]["compass"], headings[:, 1])
+    except InputError:
+        return None
+
+
+_SPEED = {"surge": ("u", "m/s"), "sway": ("v", "m/s"), "yaw": ("r", "rad/s")}
+
+
+def _axis_warning(ident: DragIdentification, i: int, axis: str, reference_peak: tuple[float, float]) -> str:
+    """Why an axis has no identified coefficient, units on every number."""
+    from asvops.core.drag import FORCE_UNITS, MODEL, NOISE
+
+    s, unit = _SPEED[axis]
+    fu = FORCE_UNITS[axis]
+    ref = reference_peak[1] if axis == "yaw" else reference_peak[0]
+    speeds = (f"peak |{s}| {ident.peak_speed[i]:.2g} {unit}, RMS {ident.rms_speed[i]:.2g} {unit}"
+              + (f"; the reference's peak {'yaw rate' if axis == 'yaw' else 'speed'} {ref:.2g} {unit}" if ref > 0 else ""))
+    causes = ident.axis_causes(axis)
+    if NOISE in causes:
+        return (f"{axis}: velocity noise, not the excitation, limits the fit: σ_{s} {ident.sigma_nu[i]:.2g} {unit} "
+                f"({speeds}); noise alone moves the {axis} force balance by {ident.noise_floor[i]:.3g} {fu} RMS "
+                f"(residual {ident.rms_residual[i]:.3g} {fu}). Steadier positions (RTK GPS, a camera), a longer run "
+                f"or a longer --window would pin it down")
+    if MODEL in causes:
+        return (f"{axis}: the residual {ident.rms_residual[i]:.3g} {fu} is more than the velocity noise explains "
+                f"({ident.noise_floor[i]:.3g} {fu}): the model misses something on this axis (the mass, the thrust "
+                f"map, the thruster lag --lag, sensor timing, a current or wind) ({speeds})")
+    return f"the run does not excite {axis} enough to identify its drag ({speeds})"
+
+
+def log_report(path: Path, run: dict[str, Any], ident: DragIdentification, source: str,
+               velocity: dict[str, Any]) -> dict[str, Any]:
+    from asvops.core.drag import DRAG_UNITS, FORCE_UNITS
+
     prof: Profile = run["profile"]
     d_hat = run["d_hat"]
     coefficients = {}
     for j, name in enumerate(DRAG_NAMES):
         coefficients[name] = {
             "estimate": _num(ident.d[j]), "se": _num(ident.se[j]), "rel_se": _num(float(ident.rel_se[j])),
-            "status": ident.status[j], "why": ident.why(j), "term_rms": _num(ident.term_rms[j]),
+            "unit": DRAG_UNITS[name], "status": ident.status[j], "cause": ident.cause[j], "why": ident.why(j),
+            "unconstrained": _num(ident.d_free[j]), "unconstrained_se": _num(ident.se_free[j]),
+            "noise_sd": _num(ident.noise_sd[j]), "noise_sd_unconstrained": _num(ident.noise_sd_free[j]),
+            "term_rms": _num(ident.term_rms[j]),
             "profile": float(prof.drag[j]), "bound": float(prof.drag_bound[j]),
             "final_d_hat": None if d_hat is None else _num(d_hat[j]),
         }
@@ -391,30 +507,32 @@ def log_report(path: Path, run: dict[str, Any], ident: DragIdentification, sourc
     for i, axis in enumerate(AXES):
         cols = [j for j in AXIS_COEFFICIENTS[axis] if ident.status[j] != FIXED]
         if cols and not ident.axis_identified(axis):
-            warnings.append(f"the run does not excite {axis} enough to identify its drag "
-                            f"(peak {('|u|', '|v|', '|r|')[i]} {ident.peak_speed[i]:.3g} "
-                            f"{('m/s', 'm/s', 'rad/s')[i]}): " + "; ".join(f"{DRAG_NAMES[j]}: {ident.why(j)}"
-                                                                         for j in cols))
-    for j, name in enumerate(DRAG_NAMES):
-        if ident.status[j] == IDENTIFIED and ident.d[j] < 0:
-            warnings.append(f"{name} = {ident.d[j]:.3g} is negative; a profile's drag must be >= 0")
-    if source == "pose" and ident.max_turn_rad > 0.5:
+            warnings.append(_axis_warning(ident, i, axis, run["reference_peak"]))
+    if velocity.get("source") == "estimator pose" and ident.max_turn_rad > 0.5:
         warnings.append(f"the hull turns up to {ident.max_turn_rad:.2g} rad within the {ident.window_s:.1f} s "
-                        "smoothing: velocities from the pose track are smeared (try a shorter --window, or "
-                        "--velocity-from nu)")
+                        "smoothing: velocities from the pose track are smeared (try a shorter --window)")
     rec = run["recording"]
     if not rec.complete:
         warnings.insert(0, f"the recording is not complete: {rec.salvage_note}")
+    speed, rate = run["reference_peak"]
     return {
         "source": "log", "file": str(path), "profile": prof.name, "profile_source": prof.source,
-        "velocity_from": source, "lag_s": ident.lag_s, "window_s": ident.window_s, "polyorder": ident.polyorder,
-        "samples": ident.n_samples, "segments": ident.n_segments, "cycles": len(run["t"]),
-        "held_cycles": run["held"], "max_rel_se": ident.max_rel_se, "min_share": ident.min_share,
-        "max_turn_rad": ident.max_turn_rad,
+        "velocity_from": source, "velocity": velocity, "lag_s": ident.lag_s, "window_s": ident.window_s,
+        "polyorder": ident.polyorder, "samples": ident.n_samples, "segments": ident.n_segments,
+        "cycles": len(run["t"]), "held_cycles": run["held"], "max_rel_se": ident.max_rel_se,
+        "min_share": ident.min_share, "max_turn_rad": ident.max_turn_rad,
+        "bounds": "every coefficient >= 0, no upper bound (scipy.optimize.lsq_linear, bounded-variable least squares)",
+        "noise": {"method": ident.noise_method, "trials": ident.noise_trials,
+                  "sigma_u_mps": float(ident.sigma_nu[0]), "sigma_v_mps": float(ident.sigma_nu[1]),
+                  "sigma_r_radps": float(ident.sigma_nu[2])},
+        "reference_peak": {"speed_mps": speed, "yaw_rate_radps": rate},
         "coefficients": coefficients,
         "axes": {axis: {"rms_residual": float(ident.rms_residual[i]), "r2": _num(float(ident.r2[i])),
-                        "balance_rms": float(ident.balance_rms[i]), "peak_speed": float(ident.peak_speed[i]),
-                        "identified": ident.axis_identified(axis)} for i, axis in enumerate(AXES)},
+                        "balance_rms": float(ident.balance_rms[i]), "noise_floor": _num(float(ident.noise_floor[i])),
+                        "peak_speed": float(ident.peak_speed[i]), "rms_speed": float(ident.rms_speed[i]),
+                        "sigma_speed": float(ident.sigma_nu[i]), "force_unit": FORCE_UNITS[axis],
+                        "speed_unit": _SPEED[axis][1], "identified": ident.axis_identified(axis),
+                        "causes": sorted(ident.axis_causes(axis))} for i, axis in enumerate(AXES)},
         "warnings": warnings,
     }
 
@@ -424,28 +542,47 @@ def _fmt(x: float | None, spec: str = ".4g") -> str:
 
 
 def _print_log(report: dict[str, Any]) -> None:
+    from rich import box
+
     table = Table(title=f"asvops calibrate drag: {report['file']} on {report['profile']} "
-                        f"({report['samples']} samples)")
-    for col in ("", "estimate", "± SE", "rel. SE", "profile d", "d̄", "final d̂", "status"):
-        table.add_column(col, justify="left" if col in ("", "status") else "right", no_wrap=True)
+                        f"({report['samples']} samples)", box=box.SIMPLE_HEAVY, pad_edge=False, collapse_padding=True,
+                  caption="d: the constrained fit, every coefficient >= 0; ± SE its standard error; ± noise how far "
+                          "another draw of the velocity noise moves it (at the bound: the unconstrained fit); d̂ end: "
+                          "the adaptive estimate at the end")
+    for col in ("", "d", "± SE", "± noise", "unit", "profile", "d̄", "d̂ end", "status"):
+        table.add_column(col, justify="left" if col in ("", "unit", "status") else "right", no_wrap=True)
+    short = {"consistent with 0": "can be 0"}
     for name, c in report["coefficients"].items():
-        style = {"identified": "green", "weak": "yellow"}.get(c["status"], "dim")
-        rel = "—" if c["rel_se"] is None else (f"{100 * c['rel_se']:.0f} %" if c["rel_se"] < 10 else "> 999 %")
-        table.add_row(name, _fmt(c["estimate"], ".3g"), _fmt(c["se"], ".2g"), rel, _fmt(c["profile"], ".3g"),
-                      _fmt(c["bound"], ".3g"), _fmt(c["final_d_hat"], ".3g"), f"[{style}]{c['status']}[/]")
+        style = {IDENTIFIED: "green", "weak": "yellow", "at bound 0": "yellow"}.get(c["status"], "dim")
+        status = "at 0" if c["status"] == "at bound 0" else c["status"]
+        status += f": {short.get(c['cause'], c['cause'])}" if c["cause"] else ""
+        spread = c["noise_sd_unconstrained"] if c["status"] == "at bound 0" else c["noise_sd"]
+        table.add_row(name, _fmt(c["estimate"], ".3g"), _fmt(c["se"], ".2g"), _fmt(spread, ".2g"), c["unit"],
+                      _fmt(c["profile"], ".3g"), _fmt(c["bound"], ".3g"), _fmt(c["final_d_hat"], ".3g"),
+                      f"[{style}]{status}[/]")
     out.print(table)
-    src = "the estimator's pose track" if report["velocity_from"] == "pose" else "the estimator's ν"
+    v, n = report["velocity"], report["noise"]
     stretches = f"{report['segments']} stretch" + ("es" if report["segments"] != 1 else "")
     out.print(f"least squares on M ν̇ + C(ν)ν + V(ν)d = τ over {report['samples']} samples in {stretches} "
-              f"({report['held_cycles']} held cycles left out); ν̇ by Savitzky-Golay over "
-              f"{report['window_s']:.1f} s from {src}; τ = B·(the commands sent on /motors/command), assumed to "
-              f"reach the water through a first-order thruster lag of {report['lag_s']:g} s (--lag)",
-              markup=False)
-    out.print(f"identified: relative SE <= {report['max_rel_se']:.0%}, its force at least the axis's residual and "
-              f">= {report['min_share']:.0%} of the axis's force balance; the standard errors cover noise, not "
-              "errors in the mass, the thrust map or the lag", markup=False)
+              f"({report['held_cycles']} held cycles left out), every coefficient >= 0; ν̇ by Savitzky-Golay over "
+              f"{report['window_s']:.1f} s{' (--window raised to the velocity smoothing window)' if v.get('window_raised') else ''}; "
+              f"τ = B·(the commands sent on /motors/command), assumed to reach the water through a first-order "
+              f"thruster lag of {report['lag_s']:g} s (--lag)", markup=False)
+    out.print(f"velocity: {v['description']}", markup=False)
+    out.print(f"velocity noise: σ_u {n['sigma_u_mps']:.2g} m/s, σ_v {n['sigma_v_mps']:.2g} m/s, σ_r "
+              f"{n['sigma_r_radps']:.2g} rad/s, from {n['method']}; each fit repeated {n['trials']} times with "
+              "another draw of it", markup=False)
+    axes = "; ".join(f"{axis} {a['rms_residual']:.3g} {a['force_unit']} (noise alone {_fmt(a['noise_floor'], '.3g')} "
+                     f"{a['force_unit']})" for axis, a in report["axes"].items())
+    out.print(f"RMS residual of the force balance: {axes}", markup=False)
+    out.print(f"identified: relative SE <= {report['max_rel_se']:.0%}, noise alone moving it by at most as much, its "
+              f"force at least the axis's residual and >= {report['min_share']:.0%} of the axis's force balance; the "
+              "standard errors cover noise, not errors in the mass, the thrust map or the lag", markup=False)
     for w in report["warnings"]:
         err.print(f"warning: {w}", markup=False, soft_wrap=True)
+    for name, c in report["coefficients"].items():
+        if c["status"] in ("weak", "at bound 0"):
+            err.print(f"  {name}: {c['why']}", markup=False, soft_wrap=True, style="dim")
 
 
 # ------------------------------------------------------------------------------------------------ command
@@ -456,7 +593,8 @@ def drag(
     data: Path | None = typer.Argument(None, metavar="DATA.csv",
                                        help="Tow-tank CSV with a header row: speed (m/s; yaw: rate, rad/s) and force "
                                             "(N; yaw: moment, N·m)."),
-    axis: str = typer.Option("surge", "--axis", help="The tow-tank axis: surge, sway or yaw."),
+    axis: str = typer.Option("surge", "--axis", metavar="surge|sway|yaw", autocompletion=lambda: ["surge", "sway", "yaw"],
+                             help="The tow-tank axis: surge, sway or yaw."),
     speed_col: str = typer.Option("speed", "--speed-col", help="The CSV column with the speed (or yaw rate)."),
     force_col: str = typer.Option("force", "--force-col", help="The CSV column with the force (or moment)."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the data and both fits (like Fig. 14) to this PNG."),
@@ -464,11 +602,12 @@ def drag(
                                                    help="Put the physical fit and its bounds into this profile file."),
     margin: float = typer.Option(0.2, "--margin", help="Bounds written with --write-profile: d̄ = (1 + margin)·d."),
     from_log: Path | None = typer.Option(None, "--from-log", help="Identify all ten coefficients from this recording."),
-    profile: str | None = typer.Option(None, "--profile", help="With --from-log: use this profile instead of the "
+    profile: str | None = typer.Option(None, "--profile", autocompletion=complete_profile, help="With --from-log: use this profile instead of the "
                                                                "one attached to the recording."),
     lag: float = typer.Option(0.2, "--lag", help="With --from-log: the thrusters' time constant in seconds."),
     window: float = typer.Option(2.0, "--window", help="With --from-log: the Savitzky-Golay window in seconds."),
-    source: str = typer.Option("pose", "--velocity-from", help="With --from-log: differentiate the estimator's "
+    source: str = typer.Option("pose", "--velocity-from", metavar="pose|nu", autocompletion=lambda: ["pose", "nu"],
+                               help="With --from-log: differentiate the estimator's "
                                                                "pose track (pose) or its velocity (nu)."),
     coefficients: str | None = typer.Option(None, "--coefficients",
                                             help="With --from-log: fit only these (comma-separated, e.g. "
@@ -532,16 +671,48 @@ def _from_log(path: Path, profile: str | None, lag: float, window: float, source
             raise typer.BadParameter(f"expected names among {', '.join(DRAG_NAMES)}, got {coefficients!r}",
                                      param_hint="--coefficients")
     run = read_run(path, load_profile(profile) if profile else None)
+    track = velocity_track(run) if source == "pose" else None
+    use = run["use"]
+    if track is not None:
+        # the measurements, smoothed offline: what the sensors allow, not what the loop's filter let through
+        use = use & track.ok
+        inputs: dict[str, Any] = {"nu": track.nu, "noise": track.noise}
+        delays = run["delays"]
+        velocity: dict[str, Any] = {
+            "source": "measurements", "fixes": track.n_fixes, "headings": track.n_headings,
+            "sigma_fix_m": track.sigma_position_m, "sigma_heading_deg": math.degrees(track.sigma_heading_rad),
+            "position_window_s": track.position_window_s, "heading_window_s": track.heading_window_s,
+            "gps_line_time_s": delays["gps"], "compass_line_time_s": delays["compass"],
+            "description": (
+                f"smoothed offline from the {track.n_fixes} fixes and {track.n_headings} compass headings the loop "
+                f"received (/loop/inputs): local quadratic fits over {track.position_window_s:.3g} s (position) and "
+                f"{track.heading_window_s:.3g} s (heading), windows by leave-one-out cross-validation; σ of one fix "
+                f"{track.sigma_position_m:.3g} m, of one heading {math.degrees(track.sigma_heading_rad):.3g}° from "
+                f"their residuals; each measurement timed by the start of its sentence ({1000 * delays['gps']:.0f} ms "
+                f"before a fix arrived, {1000 * delays['compass']:.0f} ms before a heading did: the sentences' line "
+                "time)")}
+        if window < track.position_window_s:  # ν̇ over less than ν was smoothed over adds only noise
+            window = track.position_window_s
+            velocity["window_raised"] = True
+    elif source == "pose":
+        inputs = {"pose": run["pose"]}
+        velocity = {"source": "estimator pose", "description": (
+            "the estimator's pose track (/state/estimate p), differentiated: the recording has too few fixes and "
+            "headings (/loop/inputs) to smooth")}
+    else:
+        inputs = {"nu": run["nu"]}
+        velocity = {"source": "estimator nu", "description": (
+            "the estimator's velocity (/state/estimate ν): a causal filter's output, which lags the motion and "
+            "carries what noise the loop's gains let through")}
     try:
-        ident = identify_drag(run["t"], run["tau_net"], run["profile"].body, use=run["use"], lag_s=lag,
-                              window_s=window, coefficients=names, **{source: run[source]})
+        ident = identify_drag(run["t"], run["tau_net"], run["profile"].body, use=use, lag_s=lag, window_s=window,
+                              coefficients=names, **inputs)
     except InputError as exc:
         raise AsvopsError(f"{path}: {exc}") from None
-    report = log_report(path, run, ident, source)
+    report = log_report(path, run, ident, source, velocity)
     if as_json:
         print_json(report)
         for w in report["warnings"]:
             err.print(f"warning: {w}", markup=False, soft_wrap=True)
         return
     _print_log(report)
-

@@ -34,7 +34,14 @@ derivative has no phase lag (a causal estimator's velocity lags the truth, and d
 Given the pose track p = [x, y, ψ] (ψ unwrapped), ν is found the same way first, per sample, from ṗ = R(ψ)ν
 (1): ν = Rᵀ(ψ) ṗ. The local polynomial must follow the track as the hull turns: that holds while the heading
 changes little over the filters' span (``max_turn_rad``, the largest |r| × span, well under 1 rad); a hull
-spinning faster smears ν, and ν from an estimator (``nu=``) is then the better input.
+spinning faster smears ν, and ν given directly (``nu=``) is then the better input.
+
+**Velocity from the measurements.** A pose track sampled at the loop's rate from 1 Hz fixes with 1 m of noise
+differentiates into velocities of metres per second that the hull never had. :func:`smooth_track` makes ν from
+the raw fixes and compass headings instead: offline local polynomial fits (centred, no lag) whose windows are
+chosen by leave-one-out cross-validation, with the noise of one fix and of one heading estimated from the fits'
+residuals and propagated exactly through the (linear) smoothers into ν (see :func:`smooth_track` and
+:func:`_smoother`). Its :class:`InputNoise` goes with it into :func:`identify_drag`.
 
 The derivative filter c annihilates constants, so it acts on ν̇ through a kernel (Peano's theorem):
 Σ_j c_j ν(t_j) = ∫ K(s) ν̇(s) ds with K(s) = Σ_{t_j > s} c_j, a step function over the window that integrates to
@@ -48,32 +55,59 @@ filter than the one that differentiated ν leaves a mismatch of the size of the 
 
 V(ν) is block-structured: the surge row holds only (X_u, X_uu), the sway row (Y_v, Y_r, Y_vv, Y_vr) and the yaw
 row (N_v, N_r, N_vv, N_vr), so the stacked problem splits into three independent least-squares problems, one
-per axis, each with its own residual. The residuals are correlated in time (neighbouring windows share data),
-so the standard errors are Newey-West (HAC, Bartlett weights, bandwidth twice the filters' span in samples,
-within each stretch of data): plain OLS standard errors would be several times too small. They cover noise, not
-model error (a wrong mass, thrust map or lag).
+per axis, each with its own residual.
 
-Identifiability rule. A coefficient is *identified* when all three hold:
+Each is a *constrained* least-squares problem: every drag coefficient >= 0, no upper bound (the model's drag
+dissipates, and a profile's d must be >= 0 for the projection (19)), solved by bounded-variable least squares
+(scipy.optimize.lsq_linear, method "bvls", bounds [0, ∞)). A coefficient the data would make negative sits at
+its bound 0 (status *at bound 0*); the unconstrained least squares is kept beside it (``d_free``) to show by how
+much. The residuals are correlated in time (neighbouring windows share data, a smoothed velocity shares its
+noise over its window), so the standard errors are Newey-West (HAC, Bartlett weights, bandwidth twice the
+filters' span plus the input noise's correlation time, in samples, within each stretch of data): plain OLS
+standard errors would be several times too small. Those of a coefficient off its bound are conditional on the
+ones at the bound being 0 (OLS on the active set); one at its bound has none. They cover noise, not model error
+(a wrong mass, thrust map or lag).
+
+**Noise check.** The fit is repeated ``noise_trials`` times with another independent draw of the input's noise
+added (:attr:`InputNoise.draw`: for a :class:`VelocityTrack`, new noise on every fix and heading, pushed through
+the smoothers; otherwise white noise on the pose or ν, of the size the second differences of the input show).
+The spread of each coefficient over those fits (``noise_sd``) is how much the noise alone moves it, and the RMS
+change of the filtered force balance (``noise_floor``) how much of the residual the noise accounts for.
+
+Identifiability rule. A coefficient is *identified* when all four hold:
 
 1. its relative standard error SE/|d̂| is at most ``max_rel_se`` (default 10 %);
 2. its term explains at least what the axis's fit leaves unexplained: RMS(K⊛V_j d̂_j) ≥ RMS residual;
 3. its term is at least ``min_share`` (default 2 %) of the axis's force balance, the largest of RMS τ_a,
    RMS Mν̇ and RMS C(ν)ν: a drag term that is a small difference of large known terms (e.g. yaw drag beside the
    Munk moment (m_v − m_u)uv of a hull moving with sideslip) is swamped by a few per cent of error in the mass
-   or the thrust map, which no standard error shows.
+   or the thrust map, which no standard error shows;
+4. the noise alone moves it by at most ``max_rel_se`` of its value (noise_sd ≤ max_rel_se·|d̂|).
 
 A regressor column that is (numerically) zero over the run is *not excited*: no estimate (NaN). Everything
-else is *weak*: estimated, but the run does not pin it down.
+else is *weak* or *at bound 0*: estimated, but the run does not pin it down, and ``cause`` says why:
+
+- ``noise``: the noise alone moves it beyond rule 4 by a force that matters (at least ``max_rel_se`` of its
+  term, or of ``min_share`` of the balance, whichever is larger), or the axis's residual is mostly noise
+  (noise_floor ≥ 0.7 × residual); at the bound: the noise moves its unconstrained estimate by a force of at
+  least ``min_share`` of the balance and by at least half its standard error. Steadier measurements, not a
+  different run, would pin it down.
+- ``excitation``: not noise, and its term is under ``min_share`` of the balance: the run hardly exercises it.
+- ``model``: not noise, its term matters, yet the residual stays above what the noise explains (or, at the
+  bound, the unconstrained estimate lies more than 2 SE below 0): the mass, the thrust map, the lag, sensor
+  timing, a current or wind are not as modelled.
+- ``consistent with 0`` (at the bound only): none of the above; the coefficient may simply be 0.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-from scipy.optimize import nnls
+from scipy.optimize import lsq_linear, nnls
 from scipy.signal import savgol_coeffs
 
 from asvops.core._checks import as_array
@@ -88,6 +122,12 @@ AXIS_COEFFICIENTS: dict[str, tuple[int, ...]] = {
     "yaw": (3, 4, 8, 9),  # N_v, N_r, N_vv, N_vr
 }
 """Indices into :data:`~asvops.core.model.DRAG_NAMES` of the coefficients in each row of V(ν)."""
+
+DRAG_UNITS: dict[str, str] = {
+    "X_u": "N·s/m", "Y_v": "N·s/m", "Y_r": "N·s/rad", "N_v": "N·s", "N_r": "N·m·s/rad",
+    "X_uu": "N·s²/m²", "Y_vv": "N·s²/m²", "Y_vr": "N·s²/(m·rad)", "N_vv": "N·s²/m", "N_vr": "N·s²/rad",
+}
+"""The SI unit of each coefficient of d (a term of V(ν)d is a force in N, or a moment in N·m, in yaw)."""
 
 TOW_COEFFICIENTS: dict[str, tuple[str, str | None]] = {
     "surge": ("X_u", "X_uu"),  # X = X_u u + X_uu |u|u
@@ -250,31 +290,241 @@ def fit_tow_tank(speed: object, force: object, *, quadratic: bool = True) -> Tow
 
 IDENTIFIED = "identified"
 WEAK = "weak"
+AT_BOUND = "at bound 0"
 NOT_EXCITED = "not excited"
 FIXED = "fixed"
+
+# why a coefficient is weak or at its bound (DragIdentification.cause)
+NOISE = "noise"
+EXCITATION = "excitation"
+MODEL = "model"
+ZERO = "consistent with 0"
+
+FORCE_UNITS: dict[str, str] = {"surge": "N", "sway": "N", "yaw": "N·m"}
+SPEED_UNITS: dict[str, str] = {"surge": "m/s", "sway": "m/s", "yaw": "rad/s"}
+_SPEED_NAMES = {"surge": "u", "sway": "v", "yaw": "r"}
+# the velocity (0 u, 1 v, 2 r) whose noise matters most to each coefficient's regressor in V(ν)
+_REGRESSOR_SPEED = {"X_u": 0, "Y_v": 1, "Y_r": 2, "N_v": 1, "N_r": 2, "X_uu": 0, "Y_vv": 1, "Y_vr": 1, "N_vv": 1,
+                    "N_vr": 1}
+
+
+@dataclass(frozen=True, eq=False)
+class InputNoise:
+    """The noise in the velocity a fit rests on, and a way to draw more of it.
+
+    ``sigma_nu`` (3,): the RMS noise of u, v (m/s) and r (rad/s). ``method``: how it was estimated, in words.
+    ``draw(rng)``: the fit's input (the ``pose`` or ``nu`` given to :func:`identify_drag`, same shape) with an
+    independent draw of that noise added, which the noise check re-fits. ``correlation_s``: how long the noise
+    stays correlated in that input (a smoothing window), for the standard errors' bandwidth. ``detail``: the
+    numbers behind it (e.g. σ of one fix in m), for reports.
+    """
+
+    sigma_nu: np.ndarray
+    method: str
+    draw: Callable[[np.random.Generator], np.ndarray] = field(repr=False)
+    correlation_s: float = 0.0
+    detail: dict = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------- velocity from the measurements
+
+_WIDTHS = (5, 7, 9, 13, 17, 25, 33)  # candidate windows, in samples, for the cross-validation
+
+
+def _local_poly(q: np.ndarray, s: np.ndarray, width: float, degree: int):
+    """Local polynomial fits: for each time q_k, the polynomial of ``degree`` fitted by least squares to the
+    samples at times ``s`` within ±width/2 of q_k, as weight rows (Σ_i w_ki y_i is the fit's value, resp. its
+    derivative, at q_k). Returns CSR matrices (values, derivatives) of shape (len(q), len(s)) and a bool mask
+    of the rows that have a fit: at least degree + 2 samples with one on each side of q_k (no extrapolation)."""
+    from scipy.sparse import csr_matrix
+
+    half = 0.5 * width
+    lo = np.searchsorted(s, q - half, side="left")
+    hi = np.searchsorted(s, q + half, side="right")
+    ok = np.zeros(q.shape[0], bool)
+    indptr, indices, wv, wd = [0], [], [], []
+    for k in range(q.shape[0]):
+        a, b = int(lo[k]), int(hi[k])
+        if b - a >= degree + 2 and s[a] <= q[k] <= s[b - 1]:
+            x = (s[a:b] - q[k]) / half  # scaled: a well-conditioned normal matrix
+            X = np.vander(x, degree + 1, increasing=True)
+            try:
+                P = np.linalg.solve(X.T @ X, X.T)  # rows: the coefficients' weights
+            except np.linalg.LinAlgError:
+                P = None
+            if P is not None:
+                ok[k] = True
+                indices.extend(range(a, b))
+                wv.append(P[0])
+                wd.append(P[1] / half)
+        indptr.append(len(indices))
+    cat = (lambda parts: np.concatenate(parts) if parts else np.zeros(0))
+    shape = (q.shape[0], s.shape[0])
+    idx = np.array(indices, dtype=np.int64)
+    ptr = np.array(indptr, dtype=np.int64)
+    return csr_matrix((cat(wv), idx, ptr), shape=shape), csr_matrix((cat(wd), idx, ptr), shape=shape), ok
+
+
+def _smoother(s: np.ndarray, y: np.ndarray, width: float | None, degree: int, what: str) -> tuple[float, float]:
+    """The window of the local polynomial smoother of samples ``y`` (n, k) at times ``s``, and σ̂ of one
+    sample's noise (pooled over the k columns).
+
+    The window, when not given, minimises the leave-one-out cross-validation error (for a linear smoother the
+    left-out residual is (y_i − ŷ_i)/(1 − H_ii)) over 5 … 33 sample periods. σ̂² = RSS / (n − 2 tr H + tr HᵀH),
+    the residual sum of squares over its expected value per unit noise variance for white noise; motion the
+    smoother cannot follow counts as noise, so σ̂ errs high, never low, for white noise."""
+    period = float(np.median(np.diff(s)))
+    candidates = [width] if width is not None else [k * period for k in _WIDTHS]
+    best = None
+    for w in candidates:
+        H, _, ok = _local_poly(s, s, w, degree)
+        if ok.sum() < max(degree + 3, 0.8 * s.shape[0]):
+            continue
+        h = H.diagonal()
+        resid = (y - H @ y)[ok]
+        cv = float(np.mean((resid / (1.0 - h[ok])[:, None]) ** 2))
+        if best is None or cv < best[0]:
+            Hok = H[np.flatnonzero(ok)]
+            dof = ok.sum() - 2.0 * h[ok].sum() + float(Hok.multiply(Hok).sum())
+            best = (cv, w, math.sqrt(float(np.sum(resid**2)) / (y.shape[1] * max(dof, 1.0))))
+    if best is None:
+        raise InputError(f"{what}: too few samples, or gaps too long, for a smoothing window "
+                         f"(at most {candidates[-1]:.3g} s); expected several samples per window")
+    return best[1], best[2]
+
+
+@dataclass(frozen=True, eq=False)  # holds arrays: compared by identity
+class VelocityTrack:
+    """Pose and body velocity at times ``t``, smoothed offline from the measurements (:func:`smooth_track`).
+
+    ``pose`` (n, 3: north m, east m, ψ rad, unwrapped) and ``nu`` (n, 3: u, v m/s, r rad/s) are 0 where ``ok`` is
+    False (no fit there: before the first or after the last measurement, or in a gap longer than the window).
+    ``sigma_position_m`` and ``sigma_heading_rad`` estimate the noise of one fix (per axis) and one heading;
+    ``noise`` is what they make of ν (the :class:`InputNoise` to give :func:`identify_drag` with ``nu``).
+    """
+
+    t: np.ndarray
+    pose: np.ndarray
+    nu: np.ndarray
+    ok: np.ndarray
+    sigma_position_m: float
+    sigma_heading_rad: float
+    position_window_s: float
+    heading_window_s: float
+    n_fixes: int
+    n_headings: int
+    noise: InputNoise
+
+
+def _measurements(t: object, values: object, name: str, k: int) -> tuple[np.ndarray, np.ndarray]:
+    tt = as_array(t, f"{name} times", (None,))
+    vv = as_array(values, name, (tt.shape[0], k)) if k > 1 else as_array(values, name, (tt.shape[0],))[:, None]
+    order = np.argsort(tt, kind="stable")
+    tt, vv = tt[order], vv[order]
+    keep = np.append(True, np.diff(tt) > 0)  # one sample per time
+    if keep.sum() < 5:
+        raise InputError(f"{name}: {int(keep.sum())} samples at distinct times; expected at least 5")
+    return tt[keep], vv[keep]
+
+
+def smooth_track(t: object, fix_t: object, fix_ne: object, heading_t: object, heading_psi: object, *,
+                 position_window_s: float | None = None, heading_window_s: float | None = None,
+                 degree: int = 2) -> VelocityTrack:
+    """Body velocity ν at times ``t`` from the raw measurements: position fixes (``fix_t`` s, ``fix_ne`` (m, 2)
+    north and east in metres, of the reference point) and compass headings (``heading_t`` s, ``heading_psi``
+    rad, in the same frame).
+
+    Offline, so centred: each of north, east and the unwrapped heading is fitted by a local polynomial of
+    ``degree`` (2) over a window around each time of ``t``; the fit's derivative gives ṗ, and ν = Rᵀ(ψ)ṗ (1)
+    with ψ and r from the heading's fit. No lag, unlike a causal estimator's velocity (the loop's Kalman filter
+    or difference + low-pass), whose noise the loop's gains set, not what the sensors allow. The windows, unless
+    given, minimise the leave-one-out cross-validation error of each smoother (see :func:`_smoother`), which
+    also estimates the noise of one fix and one heading. That noise, taken as white from one measurement to the
+    next, is propagated exactly through the (linear) smoothers into ν: σ_u = σ_v = σ_fix·RMS‖w_ṗ‖,
+    σ_r = σ_ψ·RMS‖w_ψ̇‖ over the times used, with w the derivative weights. GPS errors that drift slowly (over
+    minutes) look like motion to a smoother: then σ is underestimated and the velocity carries the drift.
+    """
+    t = as_array(t, "t", (None,))
+    ft, ne = _measurements(fix_t, fix_ne, "fix_ne", 2)
+    ht, psi = _measurements(heading_t, heading_psi, "heading_psi", 1)
+    psi = np.unwrap(psi[:, 0])[:, None]
+    for name, value in (("position_window_s", position_window_s), ("heading_window_s", heading_window_s)):
+        if value is not None and not (value > 0 and math.isfinite(value)):
+            raise InputError(f"{name}: expected a window in seconds > 0, got {value}")
+    wp, sigma_p = _smoother(ft, ne, position_window_s, degree, "fixes")
+    wh, sigma_h = _smoother(ht, psi, heading_window_s, degree, "headings")
+    Pv, Pd, ok_p = _local_poly(t, ft, wp, degree)
+    Hv, Hd, ok_h = _local_poly(t, ht, wh, degree)
+    ok = ok_p & ok_h
+
+    def body_velocity(ne_: np.ndarray, psi_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        heading, rate = Hv @ psi_[:, 0], Hd @ psi_[:, 0]
+        pdot = Pd @ ne_
+        c, s = np.cos(heading), np.sin(heading)
+        nu = np.column_stack((c * pdot[:, 0] + s * pdot[:, 1], -s * pdot[:, 0] + c * pdot[:, 1], rate))
+        pose = np.column_stack((Pv @ ne_, heading))
+        return np.where(ok[:, None], pose, 0.0), np.where(ok[:, None], nu, 0.0)
+
+    pose, nu = body_velocity(ne, psi)
+    rows = np.flatnonzero(ok)
+    rms_w = (lambda W: math.sqrt(float(W[rows].multiply(W[rows]).sum()) / max(rows.size, 1)))
+    sigma_nu = np.array([sigma_p * rms_w(Pd), sigma_p * rms_w(Pd), sigma_h * rms_w(Hd)])
+
+    def draw(rng: np.random.Generator) -> np.ndarray:
+        return body_velocity(ne + rng.normal(0.0, sigma_p, ne.shape), psi + rng.normal(0.0, sigma_h, psi.shape))[1]
+
+    method = (f"local quadratic fits of the {ft.shape[0]} fixes over {wp:.3g} s and the {ht.shape[0]} headings over "
+              f"{wh:.3g} s (windows by leave-one-out cross-validation); σ of one fix {sigma_p:.3g} m and of one "
+              f"heading {math.degrees(sigma_h):.3g}° from their residuals, propagated into ν")
+    noise = InputNoise(sigma_nu=_readonly(sigma_nu), method=method, draw=draw, correlation_s=wp,
+                       detail={"sigma_fix_m": sigma_p, "sigma_heading_deg": math.degrees(sigma_h),
+                               "position_window_s": wp, "heading_window_s": wh})
+    return VelocityTrack(t=_readonly(t.copy()), pose=_readonly(pose), nu=_readonly(nu), ok=_readonly(ok),
+                         sigma_position_m=sigma_p, sigma_heading_rad=sigma_h, position_window_s=wp,
+                         heading_window_s=wh, n_fixes=int(ft.shape[0]), n_headings=int(ht.shape[0]), noise=noise)
+
+
+# ------------------------------------------------------------------------------------------------ identification
 
 
 @dataclass(frozen=True, eq=False)  # holds arrays: compared by identity
 class DragIdentification:
     """The ten drag coefficients identified from a run (in :data:`~asvops.core.model.DRAG_NAMES` order).
 
-    ``status`` per coefficient: ``identified``, ``weak`` or ``not excited`` (the rule in the module docstring),
-    or ``fixed`` (left out of the fit, held at 0). ``d`` and ``se`` are NaN where not excited or fixed.
-    ``term_rms`` is RMS(V_j d̂_j), the force its term explains. Per axis (surge, sway, yaw): ``rms_residual``,
-    ``r2``, ``balance_rms`` (the largest of RMS τ_a, RMS Mν̇ and RMS C(ν)ν: the terms the drag is the small
-    difference of) and ``peak_speed`` (max |u|, |v|, |r| over the samples used). ``n_samples`` rows were used,
-    from ``n_segments`` stretches of uninterrupted data. ``max_turn_rad`` is the largest heading change over the
-    filters' span (|r| × span); see the module docstring for why it matters with a pose track.
+    ``d`` (SI units of :data:`DRAG_UNITS`) is the constrained fit, every coefficient >= 0; ``se`` its standard
+    error (NaN at the bound); ``d_free``/``se_free`` the unconstrained least squares, for comparison.
+    ``status`` per coefficient: ``identified``, ``weak``, ``at bound 0``, ``not excited`` (the rule in the
+    module docstring), or ``fixed`` (left out of the fit, held at 0); ``cause`` says why a weak or at-bound one
+    is so: ``noise``, ``excitation``, ``model`` or ``consistent with 0`` (None otherwise). ``noise_sd`` is the
+    spread of each coefficient when the fit is repeated with another draw of the velocity noise
+    (``noise_trials`` times; ``noise_sd_free`` the same for the unconstrained fit), ``sigma_nu`` that noise (u, v m/s, r rad/s) and ``noise_method`` how it was
+    estimated. ``term_rms`` is RMS(V_j d̂_j), the force its term explains (N or N·m), ``regressor_rms`` the RMS
+    of its regressor. Per axis (surge, sway, yaw): ``rms_residual``, ``r2``, ``balance_rms`` (the largest of RMS
+    τ_a, RMS Mν̇ and RMS C(ν)ν), ``noise_floor`` (how much the velocity noise moves the axis's filtered force
+    balance, RMS), ``peak_speed`` and ``rms_speed`` (|u|, |v|, |r| over the samples used). ``n_samples`` rows
+    were used, from ``n_segments`` stretches of uninterrupted data. ``max_turn_rad`` is the largest heading
+    change over the filters' span (|r| × span).
     """
 
     d: np.ndarray
     se: np.ndarray
+    d_free: np.ndarray
+    se_free: np.ndarray
     status: tuple[str, ...]
+    cause: tuple[str | None, ...]
     term_rms: np.ndarray
+    regressor_rms: np.ndarray
+    noise_sd: np.ndarray
+    noise_sd_free: np.ndarray
     rms_residual: np.ndarray
     r2: np.ndarray
     balance_rms: np.ndarray
+    noise_floor: np.ndarray
     peak_speed: np.ndarray
+    rms_speed: np.ndarray
+    sigma_nu: np.ndarray
+    noise_method: str
+    noise_trials: int
     n_samples: int
     n_segments: int
     window_s: float
@@ -286,7 +536,7 @@ class DragIdentification:
 
     @property
     def rel_se(self) -> np.ndarray:
-        """SE/|d̂| per coefficient (NaN where there is no estimate)."""
+        """SE/|d̂| per coefficient (NaN where there is no estimate or it sits at its bound)."""
         with np.errstate(divide="ignore", invalid="ignore"):
             return self.se / np.abs(self.d)
 
@@ -294,23 +544,58 @@ class DragIdentification:
         """Whether any coefficient of ``axis`` (surge, sway or yaw) was identified."""
         return any(self.status[j] == IDENTIFIED for j in AXIS_COEFFICIENTS[axis])
 
+    def axis_causes(self, axis: str) -> set[str]:
+        """The causes of the weak or at-bound coefficients of ``axis``."""
+        return {self.cause[j] for j in AXIS_COEFFICIENTS[axis] if self.cause[j] is not None}
+
     def why(self, j: int) -> str:
-        """Why coefficient ``j`` has its status, in words."""
+        """Why coefficient ``j`` has its status, in words, units on every number."""
         s, axis = self.status[j], next(a for a, cols in AXIS_COEFFICIENTS.items() if j in cols)
-        i = AXES.index(axis)
+        i, name = AXES.index(axis), DRAG_NAMES[j]
+        unit, fu = DRAG_UNITS[name], FORCE_UNITS[axis]
         if s == FIXED:
             return "left out of the fit (held at 0)"
         if s == NOT_EXCITED:
             return f"not excited: its regressor is zero over the run (the run never moved that way in {axis})"
+        k = _REGRESSOR_SPEED[name]  # the velocity its regressor is made of
+        sk, ku = "uvr"[k], ("m/s", "m/s", "rad/s")[k]
+        speed = f"σ_{sk} {self.sigma_nu[k]:.2g} {ku} against an RMS {sk} of {self.rms_speed[k]:.2g} {ku}"
+        noise = ""
+        if math.isfinite(self.noise_sd[j]):
+            noise = (f"the velocity noise alone moves it by ±{self.noise_sd[j]:.2g} {unit} (its force by "
+                     f"±{self.noise_sd[j] * self.regressor_rms[j]:.3g} {fu}; {speed})")
+        if s == IDENTIFIED:
+            return f"identified: {self.d[j]:.4g} ± {self.se[j]:.2g} {unit}" + (f"; {noise}" if noise else "")
+        cause = self.cause[j]
+        if s == AT_BOUND:
+            text = (f"held at its bound 0 (drag >= 0): unconstrained it would be {self.d_free[j]:.3g} ± "
+                    f"{self.se_free[j]:.2g} {unit}")
+            if cause == NOISE:
+                return (f"{text}; noise, not the run's excitation, is what limits it: the velocity noise alone moves "
+                        f"the unconstrained estimate by ±{self.noise_sd_free[j]:.2g} {unit} (its force by "
+                        f"±{self.noise_sd_free[j] * self.regressor_rms[j]:.3g} {fu}; {speed})")
+            if cause == MODEL:
+                return (f"{text}, more than 2 standard errors below 0: the model lacks something on the {axis} "
+                        "axis (the mass, the thrust map, the lag, sensor timing, a current or wind)")
+            return f"{text}: consistent with 0"
         reasons = []
         if not self.rel_se[j] <= self.max_rel_se:
             reasons.append(f"relative standard error {self.rel_se[j]:.0%} > {self.max_rel_se:.0%}")
         if self.term_rms[j] < self.rms_residual[i]:
-            reasons.append(f"its force {self.term_rms[j]:.3g} is below the {axis} residual {self.rms_residual[i]:.3g}")
+            reasons.append(f"its force {self.term_rms[j]:.3g} {fu} is below the {axis} residual "
+                           f"{self.rms_residual[i]:.3g} {fu}")
         if self.term_rms[j] < self.min_share * self.balance_rms[i]:
-            reasons.append(f"its force {self.term_rms[j]:.3g} is under {self.min_share:.0%} of the {axis} force "
-                           f"balance {self.balance_rms[i]:.3g}")
-        return "; ".join(reasons) if reasons else "identified"
+            reasons.append(f"its force {self.term_rms[j]:.3g} {fu} is under {self.min_share:.0%} of the {axis} "
+                           f"force balance {self.balance_rms[i]:.3g} {fu}")
+        if math.isfinite(self.noise_sd[j]) and not self.noise_sd[j] <= self.max_rel_se * abs(self.d[j]):
+            reasons.append(f"noise alone spreads it by {self.noise_sd[j] / abs(self.d[j]):.0%}" if self.d[j] else
+                           "noise alone spreads it")
+        lead = {NOISE: f"noise, not the run's excitation, limits it: {noise}",
+                EXCITATION: "the run hardly exercises it",
+                MODEL: (f"the {axis} residual {self.rms_residual[i]:.3g} {fu} is more than the velocity noise "
+                        f"explains ({self.noise_floor[i]:.3g} {fu}): model error (the mass, the thrust map, the "
+                        "lag, sensor timing, a current or wind)")}.get(cause, "weak")
+        return f"{self.d[j]:.3g} ± {self.se[j]:.2g} {unit}, {lead}" + ("; " + "; ".join(reasons) if reasons else "")
 
 
 _GAUSS_S, _GAUSS_W = np.polynomial.legendre.leggauss(4)
@@ -420,19 +705,167 @@ def _coefficient_mask(coefficients: object) -> np.ndarray:
     return np.array([name in names for name in DRAG_NAMES])
 
 
+def _bounded(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """min ‖X c − y‖ subject to c >= 0 (scipy.optimize.lsq_linear, bounded-variable least squares, bounds
+    [0, ∞) on every coefficient); returns c and the mask of coefficients at their bound 0."""
+    res = lsq_linear(X, y, bounds=(0.0, np.inf), method="bvls", tol=1e-12)
+    c = np.maximum(res.x, 0.0)
+    return c, (res.active_mask == -1) | (c <= 0.0)
+
+
+class _Balance:
+    """The filtered force balance of a run for any velocity track of it: what stays fixed (segments, filters,
+    the produced force through the kernel) is computed once, so the noise check can re-fit cheaply."""
+
+    def __init__(self, t: np.ndarray, tau_net: np.ndarray, body: RigidBody, use: np.ndarray, is_pose: bool,
+                 lag_s: float, window_s: float, polyorder: int) -> None:
+        self.body, self.is_pose = body, is_pose
+        self.period = period = float(np.median(np.diff(t)))
+        self.w = w = max(round(window_s / period) | 1, (polyorder + 2) | 1)  # odd, longer than the polynomial
+        self.polyorder = polyorder
+        self.passes = 2 if is_pose else 1  # the pose is differentiated once to ν, then ν once more
+        self.need = self.passes * (w - 1) + 1
+        self.segments = _segments(t, use, self.need)
+        force = _produced_force(t, tau_net, lag_s)  # (n−1, nodes, 3), in the body frame
+        self.parts = []
+        for a, b in self.segments:
+            dt = float(np.mean(np.diff(t[a:b])))
+            c0 = savgol_coeffs(w, polyorder, deriv=0, use="dot")
+            c1 = savgol_coeffs(w, polyorder, deriv=1, delta=dt, use="dot")
+            first = a + (w // 2 if is_pose else 0)  # the sample the first velocity belongs to
+            m = (b - a) - self.passes * (w - 1)  # windows of the velocity
+            q, hw = _kernel_weights(c1, dt)
+            periods = sliding_window_view(force[first:first + m + w - 2], w - 1, axis=0)  # (m, nodes, 3, w − 1)
+            self.parts.append((a, b, c0, c1, hw, np.einsum("in,cnji->cj", q, periods)))
+
+    def _sg(self, x: np.ndarray, c: np.ndarray) -> np.ndarray:
+        # the filter at every sample with a whole window: one dot product per window
+        return np.tensordot(sliding_window_view(x, self.w, axis=0), c, axes=([-1], [0]))
+
+    def rows(self, track: np.ndarray):
+        """y (rows, 3), V (rows, 3, 10), sums of squares of the three terms (3, 3), ν at the window centres."""
+        ys, Vs, nus = [], [], []
+        sq = np.zeros((3, 3))
+        for a, b, c0, c1, hw, force in self.parts:
+            if self.is_pose:
+                p = track[a:b].copy()
+                p[:, 2] = np.unwrap(p[:, 2])
+                psi, p_dot = self._sg(p[:, 2], c0), self._sg(p, c1)
+                cos, sin = np.cos(psi), np.sin(psi)
+                # ν = Rᵀ(ψ)ṗ (1) at each sample: rotate before differentiating again, as the body frame turns
+                x = np.column_stack((cos * p_dot[:, 0] + sin * p_dot[:, 1], -sin * p_dot[:, 0] + cos * p_dot[:, 1],
+                                     p_dot[:, 2]))
+            else:
+                x = track[a:b]
+            y, V, sq_s, centre = _balance(self.body, x, self._sg(x, c1), force, hw, self.w)
+            ys.append(y)
+            Vs.append(V)
+            nus.append(centre)
+            sq += sq_s
+        return np.concatenate(ys), np.concatenate(Vs), sq, np.concatenate(nus)
+
+    def default_noise(self, track: np.ndarray) -> InputNoise:
+        """White noise per axis of the input, σ̂ by the difference-based estimator of Gasser, Sroka and
+        Jennen-Steinmetz (1986): the pseudo-residuals ε_i = ½x_{i−1} − x_i + ½x_{i+1} (what a straight line
+        through the two neighbours misses) have variance 1.5 σ² for white noise and next to none for motion
+        that is smooth over three samples, so σ̂² = mean(ε²)/1.5. For a pose the noise is pushed through the
+        derivative filter into ν (σ_ν = σ̂·‖c₁‖). Noise correlated from sample to sample (a filter's output, a
+        pose track predicted between fixes) looks smooth to it, so σ̂ is then too small; motion that kinks from
+        sample to sample counts as noise."""
+        res = []
+        for a, b, *_ in self.parts:
+            x = track[a:b].copy()
+            if self.is_pose:
+                x[:, 2] = np.unwrap(x[:, 2])
+            res.append(0.5 * x[:-2] - x[1:-1] + 0.5 * x[2:])
+        sigma_in = np.sqrt(np.mean(np.concatenate(res) ** 2, axis=0) / 1.5)
+        c1_norm = float(np.linalg.norm(self.parts[0][3]))
+        if self.is_pose:
+            horizontal = math.sqrt(0.5 * (sigma_in[0] ** 2 + sigma_in[1] ** 2))
+            sigma_nu = np.array([horizontal, horizontal, sigma_in[2]]) * c1_norm
+            what = (f"the pose track's second differences (σ {horizontal:.3g} m, {math.degrees(sigma_in[2]):.3g}°; "
+                    "Gasser et al. 1986), taken as white, through the derivative filter")
+        else:
+            sigma_nu = sigma_in
+            what = "the velocity's second differences (Gasser et al. 1986), taken as white"
+        mask = np.zeros(track.shape[0], bool)
+        for a, b, *_ in self.parts:
+            mask[a:b] = True
+
+        def draw(rng: np.random.Generator) -> np.ndarray:
+            return track + np.where(mask[:, None], rng.normal(0.0, 1.0, track.shape) * sigma_in, 0.0)
+
+        return InputNoise(sigma_nu=sigma_nu, method=what, draw=draw, detail={"sigma_input": sigma_in.tolist()})
+
+
+def _fit(V: np.ndarray, y: np.ndarray, fit: np.ndarray, seg: np.ndarray | None, bandwidth: int,
+         live_cols: dict[str, np.ndarray] | None = None) -> dict:
+    """The three per-axis fits; ``seg`` None skips the standard errors (the noise check needs only d)."""
+    d, d_free = np.full(10, np.nan), np.full(10, np.nan)
+    se, se_free = np.full(10, np.nan), np.full(10, np.nan)
+    at_bound = np.zeros(10, bool)
+    term, reg = np.full(10, np.nan), np.full(10, np.nan)
+    rms_res, r2 = np.zeros(3), np.zeros(3)
+    live_out = {}
+    for i, axis in enumerate(AXES):
+        cols = np.array([j for j in AXIS_COEFFICIENTS[axis] if fit[j]], dtype=int)
+        X, yi = V[:, i, cols], y[:, i]
+        scale = np.sqrt(np.mean(X * X, axis=0))
+        if live_cols is None:
+            # a column that is zero to rounding: the run never moved along that regressor
+            live = scale > 1e-12 * max(1.0, float(np.max(scale, initial=0.0)))
+        else:
+            live = live_cols[axis]
+        live_out[axis] = live
+        resid = yi
+        if np.any(live):
+            sc = scale[live]
+            Xl = X[:, live] / sc  # unit-RMS columns: a well-scaled problem
+            coef, bound = _bounded(Xl, yi)
+            resid = yi - Xl @ coef
+            free_coef, *_ = np.linalg.lstsq(Xl, yi, rcond=None)
+            sd, sd_free = np.full(coef.shape, np.nan), np.full(coef.shape, np.nan)
+            if seg is not None:
+                try:
+                    cov = _newey_west(Xl, yi - Xl @ free_coef, seg, bandwidth)
+                    sd_free = np.sqrt(np.maximum(np.diag(cov), 0.0))
+                except np.linalg.LinAlgError:  # collinear regressors: no separate estimates
+                    sd_free = np.full(coef.shape, np.inf)
+                free = ~bound
+                if np.any(free):  # the bound ones held at 0: OLS on the others (the active set)
+                    try:
+                        cov = _newey_west(Xl[:, free], resid, seg, bandwidth)
+                        sd[free] = np.sqrt(np.maximum(np.diag(cov), 0.0))
+                    except np.linalg.LinAlgError:
+                        sd[free] = np.inf
+            for k, j in enumerate(cols[live]):
+                d[j], d_free[j] = coef[k] / sc[k], free_coef[k] / sc[k]
+                se[j], se_free[j] = sd[k] / sc[k], sd_free[k] / sc[k]
+                at_bound[j] = bound[k]
+                term[j] = abs(coef[k])  # RMS of V_j d̂_j: a unit column times its coefficient
+                reg[j] = sc[k]
+        rms_res[i] = math.sqrt(float(np.mean(resid**2)))
+        r2[i] = _r2(yi, float(resid @ resid))
+    return {"d": d, "se": se, "d_free": d_free, "se_free": se_free, "at_bound": at_bound, "term": term,
+            "reg": reg, "rms_res": rms_res, "r2": r2, "live": live_out}
+
+
 def identify_drag(t: object, tau_net: object, body: RigidBody, *, pose: object = None, nu: object = None,
                   use: object = None, lag_s: float = 0.0, window_s: float = 2.0, polyorder: int = 3,
-                  coefficients: object = None, max_rel_se: float = 0.1,
-                  min_share: float = 0.02) -> DragIdentification:
+                  coefficients: object = None, max_rel_se: float = 0.1, min_share: float = 0.02,
+                  noise: InputNoise | None = None, noise_trials: int = 16, seed: int = 0) -> DragIdentification:
     """Identify the drag coefficients from a run (see the module docstring for the maths and the rule).
 
     ``t`` (n,) sample times, strictly increasing; ``tau_net`` (n, 3) the net force commanded at t_k and held
     until t_{k+1} (Bτ of what was sent); exactly one of ``pose`` (n, 3: north m, east m, ψ rad) or ``nu``
-    (n, 3: body velocity); ``use`` (n,) bool, the samples to fit (e.g. not held; a False sample also splits
-    the run there, as does a gap in t over 1.5 periods); ``lag_s`` the thrusters' time constant; ``window_s``
-    and ``polyorder`` the Savitzky-Golay window (seconds, rounded to an odd number of samples) and polynomial
-    order; ``coefficients`` the names to fit (default all ten; the others are held at 0); ``max_rel_se`` and
-    ``min_share`` the thresholds of the identifiability rule.
+    (n, 3: body velocity, e.g. :attr:`VelocityTrack.nu`); ``use`` (n,) bool, the samples to fit (e.g. not held;
+    a False sample also splits the run there, as does a gap in t over 1.5 periods); ``lag_s`` the thrusters'
+    time constant; ``window_s`` and ``polyorder`` the Savitzky-Golay window (seconds, rounded to an odd number
+    of samples) and polynomial order; ``coefficients`` the names to fit (default all ten; the others are held
+    at 0); ``max_rel_se`` and ``min_share`` the thresholds of the identifiability rule. ``noise``: the noise in
+    the input (:attr:`VelocityTrack.noise`; default: estimated from the input itself, see
+    :meth:`_Balance.default_noise`); the fit is repeated ``noise_trials`` times with another draw of it added
+    (random ``seed``) to see how far noise alone moves each coefficient (0 trials: no noise check).
     """
     t = as_array(t, "t", (None,))
     n = t.shape[0]
@@ -454,87 +887,77 @@ def identify_drag(t: object, tau_net: object, body: RigidBody, *, pose: object =
     for name, value in (("max_rel_se", max_rel_se), ("min_share", min_share)):
         if not (value > 0 and math.isfinite(value)):
             raise InputError(f"{name}: expected a number > 0, got {value}")
+    if not (isinstance(noise_trials, int) and 0 <= noise_trials <= 1000):
+        raise InputError(f"noise_trials: expected an integer 0..1000, got {noise_trials!r}")
     fit = _coefficient_mask(coefficients)
 
-    period = float(np.median(np.diff(t)))
-    w = max(round(window_s / period) | 1, (polyorder + 2) | 1)  # odd, and longer than the polynomial
-    half = w // 2
-    force = _produced_force(t, tau_net, lag_s)  # (n−1, nodes, 3), in the body frame
-    passes = 2 if pose is not None else 1  # the pose is differentiated once to ν, then ν once more
-    need = passes * (w - 1) + 1
-    rows_y, rows_V, seg_ids, nus = [], [], [], []
-    sq = np.zeros((3, 3))
-    segments = _segments(t, use_arr, need)
-    for s, (a, b) in enumerate(segments):
-        dt = float(np.mean(np.diff(t[a:b])))
-        c0 = savgol_coeffs(w, polyorder, deriv=0, use="dot")
-        c1 = savgol_coeffs(w, polyorder, deriv=1, delta=dt, use="dot")
-
-        def sg(x: np.ndarray, c: np.ndarray = c1) -> np.ndarray:
-            # the filter at every sample with a whole window: one dot product per window
-            return np.tensordot(sliding_window_view(x, w, axis=0), c, axes=([-1], [0]))
-
-        if pose is not None:
-            p = track[a:b].copy()
-            p[:, 2] = np.unwrap(p[:, 2])
-            psi, p_dot = sg(p[:, 2], c0), sg(p)
-            cos, sin = np.cos(psi), np.sin(psi)
-            # ν = Rᵀ(ψ)ṗ (1) at each sample: rotate before differentiating again, as the body frame turns
-            x = np.column_stack((cos * p_dot[:, 0] + sin * p_dot[:, 1], -sin * p_dot[:, 0] + cos * p_dot[:, 1],
-                                 p_dot[:, 2]))
-            first = a + half  # the sample x[0] belongs to
-        else:
-            x, first = track[a:b], a
-        m = x.shape[0] - w + 1  # windows of x
-        q, hw = _kernel_weights(c1, dt)
-        periods = sliding_window_view(force[first:first + m + w - 2], w - 1, axis=0)  # (m, nodes, 3, w − 1)
-        y, V, sq_s, centre_nu = _balance(body, x, sg(x), np.einsum("in,cnji->cj", q, periods), hw, w)
-        rows_y.append(y)
-        rows_V.append(V)
-        sq += sq_s
-        seg_ids.append(np.full(m, s))
-        nus.append(centre_nu)
-    if not rows_y:
-        raise InputError(f"identify_drag: no stretch of at least {need} usable samples "
-                         f"({need * period:.1f} s without a hold or a gap) to fit")
-    y = np.concatenate(rows_y)
-    V = np.concatenate(rows_V)
-    seg = np.concatenate(seg_ids)
+    bal = _Balance(t, tau_net, body, use_arr, pose is not None, lag_s, window_s, polyorder)
+    if not bal.segments:
+        raise InputError(f"identify_drag: no stretch of at least {bal.need} usable samples "
+                         f"({bal.need * bal.period:.1f} s without a hold or a gap) to fit")
+    y, V, sq, centre_nu = bal.rows(track)
+    seg = np.concatenate([np.full(b - a - bal.passes * (bal.w - 1), s) for s, (a, b) in enumerate(bal.segments)])
     n_rows = y.shape[0]
-    peak = np.max(np.abs(np.concatenate(nus)), axis=0)
+    peak = np.max(np.abs(centre_nu), axis=0)
+    rms_speed = np.sqrt(np.mean(centre_nu**2, axis=0))
     balance = np.sqrt(np.max(sq, axis=0) / n_rows)
+    if noise is None:
+        noise = bal.default_noise(track)
+    bandwidth = 2 * (bal.need - 1) + int(round(noise.correlation_s / bal.period))
+    f = _fit(V, y, fit, seg, bandwidth)
 
-    d, se, term = np.full(10, np.nan), np.full(10, np.nan), np.full(10, np.nan)
+    # the noise check: the same fit on the same run with another draw of the velocity noise added
+    rng = np.random.default_rng(seed)
+    draws, free_draws, floor = [], [], np.zeros(3)
+    for _ in range(noise_trials):
+        yk, Vk, _, _ = bal.rows(np.asarray(noise.draw(rng), dtype=float))
+        fk = _fit(Vk, yk, fit, None, 0, live_cols=f["live"])
+        draws.append(fk["d"])
+        free_draws.append(fk["d_free"])
+        floor += np.mean((yk - y) ** 2, axis=0)
+    noise_sd = np.std(draws, axis=0, ddof=1) if noise_trials >= 2 else np.full(10, np.nan)
+    noise_sd_free = np.std(free_draws, axis=0, ddof=1) if noise_trials >= 2 else np.full(10, np.nan)
+    noise_floor = np.sqrt(floor / noise_trials) if noise_trials else np.full(3, np.nan)
+
+    d, se, term = f["d"], f["se"], f["term"]
     status = [FIXED if not fit[j] else NOT_EXCITED for j in range(10)]
-    rms_res, r2 = np.zeros(3), np.zeros(3)
+    cause: list[str | None] = [None] * 10
     for i, axis in enumerate(AXES):
-        cols = np.array([j for j in AXIS_COEFFICIENTS[axis] if fit[j]], dtype=int)
-        X, yi = V[:, i, cols], y[:, i]
-        scale = np.sqrt(np.mean(X * X, axis=0))
-        # a column that is zero to rounding: the run never moved along that regressor
-        live = scale > 1e-12 * max(1.0, float(np.max(scale, initial=0.0)))
-        resid = yi
-        if np.any(live):
-            Xl = X[:, live] / scale[live]  # unit-RMS columns: a well-scaled normal matrix
-            coef, *_ = np.linalg.lstsq(Xl, yi, rcond=None)
-            resid = yi - Xl @ coef
-            try:
-                sd = np.sqrt(np.maximum(np.diag(_newey_west(Xl, resid, seg, 2 * (need - 1))), 0.0))
-            except np.linalg.LinAlgError:  # collinear regressors: no separate estimates
-                sd = np.full(coef.shape, np.inf)
-            for k, j in enumerate(cols[live]):
-                d[j] = coef[k] / scale[live][k]
-                se[j] = sd[k] / scale[live][k]
-                term[j] = abs(coef[k])  # RMS of V_j d̂_j: a unit column times its coefficient
-        rms_res[i] = math.sqrt(float(np.mean(resid**2)))
-        r2[i] = _r2(yi, float(resid @ resid))
-        for j in cols:
-            if not math.isnan(d[j]):
-                good = (se[j] <= max_rel_se * abs(d[j]) and term[j] >= rms_res[i]
-                        and term[j] >= min_share * balance[i])
-                status[j] = IDENTIFIED if good else WEAK
-    return DragIdentification(d=_readonly(d), se=_readonly(se), status=tuple(status), term_rms=_readonly(term),
-                              rms_residual=_readonly(rms_res), r2=_readonly(r2), balance_rms=_readonly(balance),
-                              peak_speed=_readonly(peak), n_samples=n_rows, n_segments=len(segments),
-                              window_s=w * period, polyorder=polyorder, lag_s=lag_s, max_rel_se=max_rel_se,
-                              min_share=min_share, max_turn_rad=float(peak[2] * (need - 1) * period))
+        res = f["rms_res"][i]
+        for j in AXIS_COEFFICIENTS[axis]:
+            if not fit[j] or math.isnan(d[j]):
+                continue
+            noisy = math.isfinite(noise_sd[j]) and noise_sd[j] > max_rel_se * abs(d[j])  # rule 4
+            if f["at_bound"][j]:
+                status[j] = AT_BOUND
+                if (math.isfinite(noise_sd_free[j]) and noise_sd_free[j] * f["reg"][j] >= min_share * balance[i]
+                        and noise_sd_free[j] >= 0.5 * f["se_free"][j]):
+                    cause[j] = NOISE  # noise moves this term by a force that matters and makes most of its SE
+                elif f["d_free"][j] < -2.0 * f["se_free"][j]:
+                    cause[j] = MODEL
+                else:
+                    cause[j] = ZERO
+                continue
+            good = (se[j] <= max_rel_se * abs(d[j]) and term[j] >= res and term[j] >= min_share * balance[i]
+                    and not noisy)
+            if good:
+                status[j] = IDENTIFIED
+                continue
+            status[j] = WEAK
+            # noise moves it by a force that matters (not just a large fraction of a value near 0), or the
+            # residual behind its standard error is mostly noise
+            felt = noisy and noise_sd[j] * f["reg"][j] >= max_rel_se * max(term[j], min_share * balance[i])
+            if felt or noise_floor[i] >= 0.7 * res:
+                cause[j] = NOISE
+            else:
+                cause[j] = EXCITATION if term[j] < min_share * balance[i] else MODEL
+    return DragIdentification(
+        d=_readonly(np.where(np.isnan(d), d, np.maximum(d, 0.0))), se=_readonly(se), d_free=_readonly(f["d_free"]),
+        se_free=_readonly(f["se_free"]), status=tuple(status), cause=tuple(cause), term_rms=_readonly(term),
+        regressor_rms=_readonly(f["reg"]), noise_sd=_readonly(noise_sd), noise_sd_free=_readonly(noise_sd_free),
+        rms_residual=_readonly(f["rms_res"]),
+        r2=_readonly(f["r2"]), balance_rms=_readonly(balance), noise_floor=_readonly(noise_floor),
+        peak_speed=_readonly(peak), rms_speed=_readonly(rms_speed), sigma_nu=_readonly(np.array(noise.sigma_nu, float)),
+        noise_method=noise.method, noise_trials=noise_trials, n_samples=n_rows, n_segments=len(bal.segments),
+        window_s=bal.w * bal.period, polyorder=polyorder, lag_s=lag_s, max_rel_se=max_rel_se,
+        min_share=min_share, max_turn_rad=float(peak[2] * (bal.need - 1) * bal.period))

@@ -220,16 +220,23 @@ def test_from_log_reports_coefficients_beside_the_profile_and_the_final_estimate
     assert [c["final_d_hat"] for c in report["coefficients"].values()] == tracking[-1]["d_hat"]
     commands = [m for _, _, m in rec.messages([T.MOTORS_COMMAND])]
     assert report["cycles"] == len(commands)
-    assert report["held_cycles"] == sum(m["hold"] is not None for m in tracking)
+    assert report["held_cycles"] == sum(m.get("hold") is not None for m in tracking)
     assert 0 < report["samples"] < report["cycles"] - report["held_cycles"]
     assert report["lag_s"] == 0.2
+    # the velocity comes from the measurements the loop received, with their noise estimated
+    assert report["velocity"]["source"] == "measurements"
+    assert report["velocity"]["fixes"] > 100 and report["velocity"]["headings"] > 100
+    assert report["noise"]["trials"] > 0 and report["noise"]["sigma_u_mps"] >= 0
     for axis, info in report["axes"].items():
-        warned = any(f"does not excite {axis}" in w for w in report["warnings"])
-        assert warned == (not info["identified"]), axis
-        assert f"does not excite {axis}" in proc.stderr or info["identified"]
+        warned = [w for w in report["warnings"] if w.startswith(f"{axis}: ") or f"does not excite {axis}" in w]
+        assert bool(warned) == (not info["identified"]), axis
+        assert info["identified"] or warned[0] in proc.stderr
     for c in report["coefficients"].values():
-        assert c["status"] in ("identified", "weak", "not excited")
+        assert c["status"] in ("identified", "weak", "at bound 0", "not excited")
         assert c["status"] != "identified" or c["rel_se"] <= 0.1
+        assert c["estimate"] is None or c["estimate"] >= 0.0  # never a negative drag coefficient
+        assert (c["cause"] is not None) == (c["status"] in ("weak", "at bound 0"))
+        assert c["unit"] and c["unit"] in c["why"] or c["status"] in ("not excited", "fixed")
 
 
 def test_from_log_linear_only_finds_the_mock_vessels_sway_drag(mock_recording):
@@ -279,3 +286,54 @@ def test_from_log_of_a_recording_cut_before_any_command(mock_recording, tmp_path
     code, stdout, stderr = cli("calibrate", "drag", "--from-log", str(cut))
     assert code == 2 and stdout == "" and "Traceback" not in stderr
     assert stderr.startswith("error: ") and str(cut) in stderr
+
+
+# ------------------------------------------------------------------------------------------------ Mill Creek
+
+
+@pytest.fixture(scope="module")
+def mill_creek(tmp_path_factory) -> Path:
+    """A mock run of the Mill Creek mission (the open-water boat, 1 Hz fixes with the Pathfinder's 1 m of noise,
+    a 0.1° compass at 10 Hz; the mock's truth is the profile's drag)."""
+    folder = tmp_path_factory.mktemp("mill-creek")
+    proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "mill-creek", "--mock", "--speed", "max",
+                           "--no-dashboard", "--log-dir", str(folder)], capture_output=True, text=True, timeout=600)
+    files = sorted(folder.glob("*.mcap"))
+    if proc.returncode != 0 or len(files) != 1:
+        pytest.fail(f"the Mill Creek mock run failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    return files[0]
+
+
+def test_from_log_on_mill_creek_says_the_gps_noise_limits_surge_and_sway(mill_creek):
+    """1 m of GPS noise at 1 Hz: the report estimates that noise (σ of one fix within 1 m ± 30 %), gives speeds the
+    hull can have (not metres per second of differentiated noise), never a negative coefficient, puts surge and
+    sway down to the noise, not the excitation, and still identifies the yaw drag N_r from the compass (truth
+    20 N·m·s/rad, within 15 %)."""
+    proc = run_cli("--from-log", str(mill_creek), "--json")
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    v = report["velocity"]
+    assert v["source"] == "measurements" and 0.7 <= v["sigma_fix_m"] <= 1.3
+    assert v["compass_line_time_s"] == pytest.approx(19 * 10 / 4800, rel=0.1)  # a 19-byte HDM at 4800 baud
+    axes = report["axes"]
+    assert axes["surge"]["peak_speed"] < 2.0 and axes["sway"]["peak_speed"] < 2.0  # the plan's peak is 0.92 m/s
+    assert report["reference_peak"]["speed_mps"] == pytest.approx(0.92, abs=0.05)
+    for axis in ("surge", "sway"):
+        assert not axes[axis]["identified"] and "noise" in axes[axis]["causes"], (axis, axes[axis])
+        warning = next(w for w in report["warnings"] if w.startswith(f"{axis}: "))
+        assert "noise, not the excitation" in warning and "m/s" in warning and " N " in warning + " "
+    coefficients = report["coefficients"]
+    assert all(c["estimate"] is None or c["estimate"] >= 0.0 for c in coefficients.values())
+    assert coefficients["N_r"]["status"] == "identified"
+    assert coefficients["N_r"]["estimate"] == pytest.approx(20.0, rel=0.15)
+    for name in ("X_uu", "Y_vv"):  # nonzero in truth, not pinned down here: for the noise
+        assert coefficients[name]["status"] != "identified" and coefficients[name]["cause"] == "noise", name
+
+
+def test_from_log_table_has_units_on_every_number(mill_creek):
+    code, stdout, stderr = cli("calibrate", "drag", "--from-log", str(mill_creek))
+    assert code == 0, stderr
+    assert "N·m·s/rad" in stdout and "N·s²/m²" in stdout and "every coefficient >= 0" in stdout
+    assert "σ_u" in stdout and "m/s" in stdout and "σ of one fix" in stdout
+    assert "RMS residual of the force balance: surge" in stdout and " N (noise alone " in stdout
+    assert "noise, not the excitation" in stderr

@@ -280,3 +280,139 @@ def test_identify_checks_its_arguments():
         identify_drag(t, tau, BODY, pose=pose, window_s=6.0)
     with pytest.raises(InputError, match="NaN"):
         identify_drag(t, tau, BODY, pose=np.full((100, 3), np.nan))
+
+
+# ------------------------------------------------------------------------------------------------ measurements
+# A run of the truth plant driven by smooth random demands in surge, sway and yaw, seen through a GPS and a
+# compass: fixes of the pose at ``fix_hz`` with white noise, headings at 10 Hz with white noise.
+
+
+@pytest.fixture(scope="module")
+def measured_run():
+    return make_measured_run()
+
+
+def make_measured_run():
+    """Smooth random demands in surge and sway, and a heading hold (a PD law on ψ, as a controller would keep
+    the hull from spinning up under its Munk moment) around a slowly wandering heading."""
+    rng = np.random.default_rng(21)
+    n, dt = 4000, 0.1
+    t = np.arange(n) * dt
+    demand = np.zeros((n, 3))
+    for k, amp in enumerate((8.0, 8.0, 1.0)):
+        for _ in range(4):
+            f, ph = rng.uniform(0.01, 0.08), rng.uniform(0, 2 * np.pi)
+            demand[:, k] += amp / 2 * np.sin(2 * np.pi * f * t + ph)
+    plant = PlantParams(BODY, TRUTH, PLUS_MINUS, np.full(6, 1e6), lag_s=0.2)
+    s = initial_state(plant, (0.0, 0.0, 0.0))
+    pose, nu, net = [], [], []
+    for k in range(n):
+        pose.append(s.p.copy())
+        nu.append(s.nu.copy())
+        cmd = demand[k].copy()
+        cmd[2] += -20.0 * (s.p[2] - 0.5 * demand[k, 2]) - 10.0 * s.nu[2]
+        net.append(cmd)
+        s = plant_step(plant, s, np.concatenate((np.maximum(cmd, 0), np.maximum(-cmd, 0))), dt)
+    return t, np.array(net), np.array(pose), np.array(nu)
+
+
+def sensors(measured_run, fix_every: int, sigma_fix: float, sigma_heading: float, seed: int = 0):
+    t, _, pose, _ = measured_run
+    rng = np.random.default_rng(seed)
+    fix_t = t[::fix_every]
+    fix_ne = pose[::fix_every, :2] + rng.normal(0, sigma_fix, (fix_t.size, 2))
+    heading = (pose[:, 2] + rng.normal(0, sigma_heading, t.size) + np.pi) % (2 * np.pi) - np.pi  # as a compass says
+    return fix_t, fix_ne, t, heading
+
+
+@pytest.mark.parametrize("sigma_fix, fix_every", [(0.5, 10), (1.0, 10), (3.0, 10), (0.05, 1)])
+def test_smooth_track_estimates_the_noise_it_was_given(measured_run, sigma_fix, fix_every):
+    """The noise of one fix and one heading comes back from the smoothers' residuals within 10 % low to 25 %
+    high (it errs high: motion the smoother cannot follow counts as noise), and another draw of that noise
+    moves ν by the σ_ν the track reports (the propagation through the smoothers is exact)."""
+    sigma_heading = math.radians(0.2)
+    t = measured_run[0]
+    track = D.smooth_track(t, *sensors(measured_run, fix_every, sigma_fix, sigma_heading))
+    assert 0.9 * sigma_fix <= track.sigma_position_m <= 1.25 * sigma_fix
+    assert 0.9 * sigma_heading <= track.sigma_heading_rad <= 1.25 * sigma_heading
+    ok = track.ok
+    assert ok.mean() > 0.95 and np.all(track.nu[~ok] == 0.0)
+    assert track.noise.sigma_nu[0] == track.noise.sigma_nu[1] > 0
+    spread = np.sqrt(np.mean([(track.noise.draw(np.random.default_rng(k))[ok] - track.nu[ok]) ** 2
+                              for k in range(4)], axis=(0, 1)))
+    assert np.allclose(spread, track.noise.sigma_nu, rtol=0.25), (spread, track.noise.sigma_nu)
+    assert track.position_window_s >= (5.0 if fix_every == 10 else 0.5)  # noisier fixes: longer windows
+
+
+def test_smooth_track_of_clean_measurements_follows_the_truth(measured_run):
+    t, _, _, nu_true = measured_run
+    track = D.smooth_track(t, *sensors(measured_run, 1, 0.0, 0.0))
+    ok = track.ok
+    err = np.sqrt(np.mean((track.nu[ok] - nu_true[ok]) ** 2, axis=0))
+    assert np.all(err < [0.005, 0.005, 0.005]), err
+    assert track.sigma_position_m < 1e-3 and track.sigma_heading_rad < 1e-4
+
+
+def test_fit_from_clean_measurements_recovers_the_truth(measured_run):
+    """Fixes and headings at 10 Hz without noise: every excited coefficient is identified within 5 % of the
+    truth, none with a truth of 0 is identified away from 0, and nothing is negative."""
+    t, tau_net, _, _ = measured_run
+    track = D.smooth_track(t, *sensors(measured_run, 1, 0.0, 0.0))
+    ident = identify_drag(t, tau_net, BODY, nu=track.nu, use=track.ok, lag_s=0.2, noise=track.noise)
+    for j in np.flatnonzero(TRUTH):
+        assert ident.status[j] == IDENTIFIED, (DRAG_NAMES[j], ident.why(j))
+        assert ident.d[j] == pytest.approx(TRUTH[j], rel=0.05), DRAG_NAMES[j]
+    for j in np.flatnonzero(TRUTH == 0):
+        assert ident.status[j] != IDENTIFIED or abs(ident.d[j]) < 0.05 * TRUTH.max(), (DRAG_NAMES[j], ident.why(j))
+    assert np.all(ident.d >= 0.0)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_fit_never_reports_a_negative_drag_coefficient(measured_run, seed):
+    """Whatever the noise does to the unconstrained least squares, the result is >= 0: a coefficient the data
+    would make negative sits at its bound 0, says so, and has no standard error."""
+    t, tau_net, _, _ = measured_run
+    rng = np.random.default_rng(seed)
+    sigma = float(rng.uniform(0.2, 3.0))
+    track = D.smooth_track(t, *sensors(measured_run, 10, sigma, math.radians(0.5), seed=seed))
+    ident = identify_drag(t, tau_net, BODY, nu=track.nu, use=track.ok, lag_s=0.2, noise=track.noise,
+                          noise_trials=4, seed=seed)
+    est = ~np.isnan(ident.d)
+    assert np.all(ident.d[est] >= 0.0)
+    assert any(ident.d_free[est] < 0)  # the unconstrained fit does go negative here
+    for j in np.flatnonzero(est):
+        assert (ident.status[j] == D.AT_BOUND) == (ident.d[j] == 0.0), (DRAG_NAMES[j], ident.d[j], ident.status[j])
+        if ident.status[j] == D.AT_BOUND:
+            assert math.isnan(ident.se[j]) and "bound 0" in ident.why(j) and ident.cause[j] is not None
+
+
+def test_heavy_noise_is_named_as_what_limits_the_fit(measured_run):
+    """1 Hz fixes with 3 m of noise: no translational coefficient is identified, and the reason given is the
+    noise, not the excitation (the same run with clean fixes identifies them all)."""
+    t, tau_net, _, _ = measured_run
+    track = D.smooth_track(t, *sensors(measured_run, 10, 3.0, math.radians(0.1)))
+    assert 2.7 < track.sigma_position_m < 3.75
+    ident = identify_drag(t, tau_net, BODY, nu=track.nu, use=track.ok, lag_s=0.2, window_s=track.position_window_s,
+                          noise=track.noise)
+    for axis in ("surge", "sway"):
+        assert not ident.axis_identified(axis)
+        assert D.NOISE in ident.axis_causes(axis), (axis, [ident.why(j) for j in D.AXIS_COEFFICIENTS[axis]])
+    x_uu = DRAG_NAMES.index("X_uu")
+    assert ident.cause[x_uu] == D.NOISE and "noise" in ident.why(x_uu) and "N·s²/m²" in ident.why(x_uu)
+    for j in np.flatnonzero(TRUTH):  # what the clean run identifies is put down to noise here, never excitation
+        assert ident.status[j] == IDENTIFIED or ident.cause[j] == D.NOISE, (DRAG_NAMES[j], ident.why(j))
+    assert np.all(ident.d[~np.isnan(ident.d)] >= 0.0)
+    # the same run without the noise check cannot tell: nothing is put down to noise
+    blind = identify_drag(t, tau_net, BODY, nu=track.nu, use=track.ok, lag_s=0.2, window_s=track.position_window_s,
+                          noise=track.noise, noise_trials=0)
+    assert np.all(np.isnan(blind.noise_sd))
+
+
+def test_smooth_track_checks_its_arguments():
+    t = np.arange(50) * 0.1
+    with pytest.raises(InputError, match="at least 5"):
+        D.smooth_track(t, t[:3], np.zeros((3, 2)), t, np.zeros(50))
+    with pytest.raises(ShapeError, match="fix_ne"):
+        D.smooth_track(t, t, np.zeros((50, 3)), t, np.zeros(50))
+    with pytest.raises(InputError, match="position_window_s"):
+        D.smooth_track(t, t, np.zeros((50, 2)), t, np.zeros(50), position_window_s=-1.0)
