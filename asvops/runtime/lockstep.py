@@ -23,9 +23,12 @@ so neither can hang on a dead partner. One line each way per step, in ASCII:
 that is gone are never mistaken for the new one's. Times are integer nanoseconds, so every run adds them up
 the same way.
 
-**Determinism**: nothing here reads the wall clock. Which thread runs first within one instant can differ
-from run to run, but the loop calls :meth:`LockstepClock.settle` before it drains its inputs, so a tick sees
-everything delivered up to its time, and the drivers' own time stamps come from this clock.
+**Determinism**: nothing here reads the wall clock, and one thread of the run runs at a time. A thread that
+is woken (its deadline came, or it was notified) joins a queue and runs when the one running waits: threads
+due at the same instant run one after the other in the order they began to wait, whatever the operating
+system's scheduler or the machine's load would have chosen. (Without this a motor driver's keep-alive and the
+loop's stop, due at the same virtual instant, wrote their bytes in either order.) The loop also calls
+:meth:`LockstepClock.settle` before it drains its inputs, so a tick sees everything delivered up to its time.
 """
 
 from __future__ import annotations
@@ -153,12 +156,16 @@ class _Condition:
         return result
 
     def notify(self, n: int = 1) -> None:
-        for _ in range(min(n, len(self._waiters))):
-            self._clock._wake(self._waiters[0], True)
+        if self._waiters:
+            for _ in range(min(n, len(self._waiters))):
+                self._clock._wake(self._waiters[0], True)
+            self._clock._advance()  # from outside the run (a signal handler's stop): someone must take over
 
     def notify_all(self) -> None:
-        while self._waiters:
-            self._clock._wake(self._waiters[0], True)
+        if self._waiters:
+            while self._waiters:
+                self._clock._wake(self._waiters[0], True)
+            self._clock._advance()
 
 
 class _Event:
@@ -207,8 +214,10 @@ class LockstepClock:
     def __init__(self, link: MockLink | None = None, devices: list[str] | None = None) -> None:
         self._lock = threading.RLock()
         self._now_ns = 0
-        self._running = 0
+        self._running = 0  # threads of the run that are not waiting: 1 at most, once started
         self._waiters: list[_Waiter] = []
+        self._ready: deque[_Waiter] = deque()  # woken, in the order they were woken, to run one at a time
+        self._advancing = False
         self._local = threading.local()
         self._exit = _Condition(self)
         self._threads: set[threading.Thread] = set()
@@ -241,7 +250,10 @@ class LockstepClock:
                 self._wait(cond, end)
 
     def start_thread(self, target: Callable[[], object], name: str) -> threading.Thread:
+        turn = _Waiter(INF, None, False)
+
         def run() -> None:
+            turn.lock.acquire()  # its turn: it starts when the thread that started it waits
             self._local.participant = True
             try:
                 target()
@@ -254,9 +266,10 @@ class LockstepClock:
 
         thread = threading.Thread(target=run, name=name, daemon=True)
         with self._lock:
-            self._running += 1  # counted from now: time must not move before it first waits
             self._threads.add(thread)
-        thread.start()
+            self._ready.append(turn)  # time must not move before it first waits
+            thread.start()
+            self._advance()
         return thread
 
     def join(self, thread: threading.Thread | None, timeout: float) -> None:
@@ -273,11 +286,19 @@ class LockstepClock:
             self._wait(None, INF, settle=True)
 
     def attach(self) -> None:
-        """Make the calling thread take part (the loop's own thread)."""
+        """Make the calling thread take part (the loop's own thread), once it is its turn."""
         with self._lock:
-            if not getattr(self._local, "participant", False):
-                self._local.participant = True
-                self._running += 1
+            if getattr(self._local, "participant", False):
+                return
+            self._local.participant = True
+            turn = _Waiter(INF, None, False)
+            self._ready.append(turn)
+            self._advance()  # nobody runs: the first in the queue goes on (its lock released)
+            saved = self._lock._release_save()
+            try:
+                turn.lock.acquire()
+            finally:
+                self._lock._acquire_restore(saved)
 
     def detach(self) -> None:
         with self._lock:
@@ -337,21 +358,37 @@ class LockstepClock:
         return w.notified
 
     def _wake(self, w: _Waiter, notified: bool) -> None:
+        """(lock held) ``w`` joins the queue of threads to run."""
         self._waiters.remove(w)
         if w.cond is not None:
             w.cond._waiters.remove(w)
-        self._running += 1
         w.notified = notified
-        w.lock.release()
+        self._ready.append(w)
 
     def _advance(self) -> None:
-        """Everyone waits: wake the settlers, or move time to the earliest deadline (asking the vessel)."""
-        while self._running == 0 and self._waiters:
+        """(lock held) Nobody runs: hand the turn to the first woken thread; else wake the settlers; else move
+        time to the earliest deadline (asking the vessel) and wake those due, in the order they began waiting."""
+        if self._advancing:  # a notify from inside _step: the loop below hands the turn on when it is done
+            return
+        self._advancing = True
+        try:
+            self._advance_locked()
+        finally:
+            self._advancing = False
+
+    def _advance_locked(self) -> None:
+        while self._running == 0:
+            if self._ready:
+                self._running = 1
+                self._ready.popleft().lock.release()
+                return
+            if not self._waiters:
+                return
             settlers = [w for w in self._waiters if w.settle]
             if settlers:
                 for w in settlers:
                     self._wake(w, True)
-                return
+                continue
             target = min(w.deadline for w in self._waiters)
             if target > self._now_ns:
                 target = min(target, self._now_ns + MAX_HOP_NS)

@@ -145,6 +145,8 @@ class Status:
     recording: str = ""
     recording_bytes: int = 0
     operator: str = ""  # joystick mode: the demand (with its limit) or station keeping
+    mission_t: float | None = None  # s since the mission (its first plan) started; None in pre-flight
+    step_cpu_us: float = 0.0  # the step's CPU time on the loop's thread (step_us is its wall time)
 
 
 @dataclass
@@ -527,6 +529,7 @@ class MissionRun:
         cfg, prof = self.config, self.config.profile
         period = 1.0 / prof.rate_hz
         t_start = self.clock.now()
+        self._mission_t0 = t_start
         params = replace(params, t_start=t_start)
         reference = params.reference
         frame = self.frame
@@ -671,9 +674,12 @@ class MissionRun:
                     self.status.operator = (f"station keeping at N {p_d[0]:.1f} m, E {p_d[1]:.1f} m, "
                                             f"ψ {math.degrees(p_d[2]) % 360:.0f}°")
             inputs = Inputs(tuple(fixes), tuple(headings), hold, manual)
-            t0 = time.perf_counter()
+            t0, cpu0 = time.perf_counter(), time.thread_time()
             state, out = step(params, state, inputs, tick)
             step_s = time.perf_counter() - t0
+            # the step's own CPU time: the wall time also holds what other threads (the recorder's writer, the
+            # drivers) ran meanwhile, the interpreter being one at a time
+            self.status.step_cpu_us = (time.thread_time() - cpu0) * 1e6
             last_out = out
             tau = out.tau if out.abort is None else zero
             commands = self.motors.command(tau)
@@ -824,6 +830,7 @@ class MissionRun:
                        faults: list[str]) -> None:
         s = self.status
         s.t = out.t
+        s.mission_t = out.t - self._mission_t0
         ph = out.phase
         s.phase = ph.text if self.config.operator is None else "joystick"
         s.hold = out.hold
