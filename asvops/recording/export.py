@@ -11,14 +11,16 @@ Flattening rule (one topic at a time, over all of its messages, so every message
   ``name.0`` … ``name.<L-1>`` (``tau_net.0..2``, ``d_hat.0..9``, ``cov.0..35``), recursively, so a fixed-length
   list of objects or lists is flattened too. A list whose length varies between messages (``/loop/inputs``
   ``fixes``), an empty list or object, and a value that is an object in one message and a number in another are
-  kept as one column of compact JSON text (``[[17.38,4.64,0.93,2,9,0.9]]``), which a reader can ``json.loads``.
+  kept as one column of compact JSON text (``[{"t":17.38,"north":4.64,"east":0.93,"quality":2}]``), which a
+  reader can ``json.loads``.
 - Raw-byte topics (``asvops.RawBytes``) are flattened like any other: ``data_base64`` and the printable ``text``
   are string columns, so no byte is lost.
 - A name that occurs twice (a key with a dot in it, or a key called ``log_time_s``) gets ``#2``, ``#3`` … added.
 
 Column types in :func:`topic_arrays`: numbers → float64 with NaN for null/missing (int64 when every message has
 an integer); booleans → bool (float 1/0/NaN if some are missing); the strings ``"NaN"``, ``"Infinity"``,
-``"-Infinity"`` in an otherwise numeric column (the exact encoding of ``asvops.StepInputs``) → those floats;
+``"-Infinity"`` in an otherwise numeric column (how recordings before the portable schemas kept non-finite
+floats of ``asvops.StepInputs``) → those floats;
 everything else (text, JSON text, mixed kinds) → an object array of the values, None where missing.
 
 CSV (:func:`export_csv`): one file per topic, header row = the column names, one row per message. The cells
@@ -173,7 +175,8 @@ def topic_arrays(recording: Any, topic: str) -> dict[str, np.ndarray]:
     """The messages of ``topic`` in ``recording`` (an :class:`~asvops.recording.reader.Recording`) as flat
     columns, one array per column, in log-time order: ``log_time_s`` first, then one column per leaf field,
     named and typed by the flattening rule of the module docstring (e.g. ``/control/tracking`` gives ``t``,
-    ``e_p.0..2``, ``tau_net.0..2``, ``d_hat.0..9``, ``adapted``, ``hold``).
+    ``error.north_m``…, ``force.surge_N``…, ``drag.X_u``…, ``e_p.0..2``, ``tau_net.0..2``, ``d_hat.0..9``,
+    ``adapted``, ``hold``).
 
     A topic with no messages gives just an empty ``log_time_s``; a topic the recording does not have raises
     :class:`~asvops.errors.InputError` naming it and listing the recording's topics."""

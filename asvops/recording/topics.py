@@ -5,6 +5,16 @@ schema (``schema encoding="jsonschema"``), so any MCAP tool and Foxglove can ope
 well-known schema the recording uses it under its exact name and field names (``foxglove.LocationFix``,
 ``foxglove.Log``, ``foxglove.FrameTransform``); the rest are ``asvops.*`` schemas defined here.
 
+Portable schemas. Foxglove Studio and Lichtblick (the fork of its open-source version) turn a JSON schema into
+message definitions with a small parser that refuses a whole channel over one field it does not read. Every schema
+here therefore keeps to the subset that parser reads: each property has exactly one ``type`` of ``boolean``,
+``string`` (plain, or ``contentEncoding: "base64"`` for raw bytes, shown as bytes), ``number``, ``integer``,
+``object`` (with ``properties``) or ``array`` whose ``items`` have one such type other than ``array`` (so a
+list of tuples is a list of objects with named fields); enumerations are ``oneOf`` of numeric ``const``
+with a ``title``. No ``null`` type, no type lists, no ``enum``/``anyOf``/``prefixItems`` (a string with a
+fixed set of values says so in its ``pattern``). tests/recording/test_portable.py checks these rules on the
+schemas of a real recording.
+
 Times. The MCAP log time of every message is an integer in nanoseconds, on whatever epoch the loop chose for
 its recorder clock (wall-clock UTC, so Foxglove shows real dates). Foxglove ``timestamp`` fields carry the same
 time as ``{sec, nsec}``. Fields named ``t``/``t_tick``/``t_arrival`` are the loop's monotonic seconds (the time
@@ -17,12 +27,23 @@ correctly (looking from below, since +z points down; pick a follow frame or flip
 happens anywhere, which keeps the numbers in the file identical to the loop's. ``foxglove.LocationFix`` is the
 exception required by its definition: its covariance is East-North-Up.
 
-Numbers. JSON has no NaN or infinity. The builders reject non-finite values where a Foxglove schema needs a
-number; asvops schemas accept ``null`` for a number that was not finite (the recorder's last-resort
-replacement). ``asvops.StepInputs`` is stricter because ``replay --rerun`` must feed back exactly what the step
-saw: a non-finite float there is written as the string ``"NaN"``, ``"Infinity"`` or ``"-Infinity"`` and
-:func:`decode_step_inputs` turns it back into the float; finite floats are written with ``repr`` and read back
-bit for bit.
+Plotting. The quantities people plot are also written as objects with named numeric fields, units in the
+name and the schema's description, so Foxglove's Plot panel addresses them by name:
+``/control/tracking.error.north_m``, ``.force.surge_N``, ``.drag.X_u``; ``/allocation.thrusters[2].thrust_N``,
+``.saturated_count``; ``/motors/command.thrusters[0].command``; ``/loop/timing.step_s``. The arrays the
+replay and analysis code reads (``e_p``, ``tau_net``, ``d_hat``, ``tau_N``, …) are kept alongside.
+
+Numbers. Every message is strict JSON (RFC 8259): JSON has no NaN or infinity, Python's ``json`` would
+write the non-JSON tokens ``NaN``/``Infinity`` and JavaScript's ``JSON.parse`` (Foxglove's reader) refuses
+them. So a number that is missing or not finite is left out (its key is absent, and never ``required``); a
+numeric array with a non-finite entry is left out as a whole (its named-field twin, where there is one,
+keeps the finite entries); numeric arrays never hold ``null``. Where a Foxglove schema needs the number the
+builders refuse a non-finite value. ``asvops.StepInputs`` must give back exactly what the step saw (``replay
+--rerun``): its finite floats are JSON numbers, which ``json`` writes with ``repr`` (the shortest text that
+reads back to the same double, ``-0.0`` included) and reads back bit for bit; a non-finite float is left out
+of its number field and written instead in the object's ``nonfinite`` sub-object as the string ``"NaN"``,
+``"Infinity"`` or ``"-Infinity"`` under the same name (``{"north": ..., "nonfinite": {"east": "NaN"}}``).
+:func:`decode_step_inputs` reverses it (and still reads the older list-of-lists form).
 """
 
 from __future__ import annotations
@@ -37,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from asvops.core.model import DRAG_NAMES, wrap_angle
 from asvops.errors import InputError, ShapeError
 
 MESSAGE_ENCODING = "json"
@@ -125,33 +147,49 @@ def schema_for_topic(topic: str) -> str | None:
 
 
 # ---------------------------------------------------------------------------------------------------- schemas
-# Small builders for schema fragments; the Foxglove ones follow the published definitions field by field.
+# Small builders for schema fragments, all in the portable subset (module docstring); the Foxglove ones follow
+# the published definitions field by field.
 
-def _number(description: str, *, nullable: bool = True) -> dict:
-    return {"type": ["number", "null"] if nullable else "number", "description": description}
+def _number(description: str) -> dict:
+    return {"type": "number", "description": description}
 
 
-def _integer(description: str, *, minimum: int | None = None, nullable: bool = False) -> dict:
-    out: dict[str, Any] = {"type": ["integer", "null"] if nullable else "integer", "description": description}
+def _integer(description: str, *, minimum: int | None = None) -> dict:
+    out: dict[str, Any] = {"type": "integer", "description": description}
     if minimum is not None:
         out["minimum"] = minimum
     return out
 
 
-def _string(description: str, *, nullable: bool = False) -> dict:
-    return {"type": ["string", "null"] if nullable else "string", "description": description}
+def _string(description: str, *, pattern: str | None = None) -> dict:
+    out: dict[str, Any] = {"type": "string", "description": description}
+    if pattern is not None:
+        out["pattern"] = pattern
+    return out
+
+
+def _choice(description: str, values: Sequence[str]) -> dict:
+    """A string from a fixed set: a plain string whose ``pattern`` admits exactly ``values`` (words, no
+    regex metacharacters, so the pattern means the same in every regex dialect)."""
+    assert all(re.fullmatch(r"[A-Za-z_-]+", v) for v in values), values
+    return _string(f"{description} ({' or '.join(values)})", pattern="^(" + "|".join(values) + ")$")
 
 
 def _boolean(description: str) -> dict:
     return {"type": "boolean", "description": description}
 
 
-def _numbers(description: str, n: int | None = None, *, nullable: bool = False) -> dict:
-    out: dict[str, Any] = {"type": ["array", "null"] if nullable else "array",
-                           "items": {"type": ["number", "null"]}, "description": description}
+def _numbers(description: str, n: int | None = None) -> dict:
+    out: dict[str, Any] = {"type": "array", "items": {"type": "number"}, "description": description}
     if n is not None:
         out["minItems"] = out["maxItems"] = n
     return out
+
+
+def _named(title: str, description: str, fields: Sequence[tuple[str, str]]) -> dict:
+    """An object of named numbers (for plots); a component that is not finite is left out, so none is required."""
+    return {"title": title, "description": description, "type": "object",
+            "properties": {k: _number(d) for k, d in fields}}
 
 
 def _time(description: str) -> dict:
@@ -178,8 +216,22 @@ def _object(name: str, description: str, properties: dict, required: Iterable[st
 
 
 _NONFINITE = ("NaN", "Infinity", "-Infinity")
-_EXACT = {"anyOf": [{"type": "number"}, {"enum": list(_NONFINITE)}]}  # StepInputs: exact, incl. non-finite
-_EXACT_OR_NULL = {"anyOf": [{"type": "number"}, {"enum": list(_NONFINITE)}, {"type": "null"}]}
+
+
+def _nonfinite(title: str, fields: Sequence[str]) -> dict:
+    """The ``nonfinite`` sub-object of ``asvops.StepInputs``: the float fields that were not finite."""
+    return {"title": title, "type": "object",
+            "description": "The float fields of this object that were not finite, as text; such a field is left "
+                           "out of the object itself (JSON has no NaN or infinity)",
+            "properties": {f: _choice(f"{f}, not finite", _NONFINITE) for f in fields}}
+
+
+_FORCE = (("surge_N", "X: surge force, N (body frame, forward positive)"),
+          ("sway_N", "Y: sway force, N (body frame, starboard positive)"),
+          ("yaw_Nm", "N: yaw moment, N·m (clockwise seen from above positive)"))
+_DRAG_UNITS = {"X_u": "N·s/m", "Y_v": "N·s/m", "Y_r": "N·s", "N_v": "N·s", "N_r": "N·m·s", "X_uu": "N·s²/m²",
+               "Y_vv": "N·s²/m²", "Y_vr": "N·s²/m", "N_vv": "N·s²/m", "N_vr": "N·s²"}
+_DRAG = tuple((name, f"{name}, {_DRAG_UNITS[name]}") for name in DRAG_NAMES)
 
 SCHEMAS: dict[str, dict] = {
     LOCATION_FIX: _object(LOCATION_FIX, "A navigation satellite fix for any Global Navigation Satellite System", {
@@ -228,77 +280,98 @@ SCHEMAS: dict[str, dict] = {
     }),
     RAW_BYTES: _object(RAW_BYTES, "Bytes read from (rx) or written to (tx) one serial port, as they came", {
         "device": _string("Port name: gps, compass, roboteq0, roboteq1, …, rabbit"),
-        "direction": {"enum": list(RAW_DIRECTIONS), "description": "rx: read from the port; tx: written to it"},
-        "t_arrival": _number("Loop monotonic time (s) when the bytes were read or written", nullable=False),
-        "data_base64": _string("The bytes, base64 (RFC 4648, with padding)"),
+        "direction": _choice("rx: read from the port; tx: written to it", RAW_DIRECTIONS),
+        "t_arrival": _number("Loop monotonic time when the bytes were read or written, s"),
+        "data_base64": {"type": "string", "contentEncoding": "base64",
+                        "description": "The bytes, base64 (RFC 4648, with padding)"},
         "text": _string("The bytes for people: printable ASCII as is, \\r \\n \\t \\\\ escaped, others as \\xNN"),
         "length": _integer("Number of bytes", minimum=0),
     }),
-    GPS_FIX_SCHEMA: _object(GPS_FIX_SCHEMA, "A decoded GPS fix with the receiver's quality figures", {
-        "t_arrival": _number("Loop monotonic time (s) when the fix's last sentence arrived", nullable=False),
-        "fix_time": _string("UTC time of the fix as the receiver reported it (ISO 8601 when the date is known)",
-                            nullable=True),
+    GPS_FIX_SCHEMA: _object(GPS_FIX_SCHEMA, "A decoded GPS fix with the receiver's quality figures; a figure the "
+                                            "receiver did not give is left out", {
+        "t_arrival": _number("Loop monotonic time when the fix's last sentence arrived, s"),
+        "fix_time": _string("UTC time of the fix as the receiver reported it (ISO 8601 when the date is known)"),
         "latitude": _number("Latitude, degrees north"),
         "longitude": _number("Longitude, degrees east"),
         "altitude": _number("Altitude above mean sea level, m"),
         "quality": _integer("GGA fix quality: 0 invalid, 1 GPS, 2 DGPS, 4 RTK fixed, 5 RTK float, …", minimum=0),
-        "satellites": _integer("Satellites used", minimum=0, nullable=True),
+        "satellites": _integer("Satellites used", minimum=0),
         "hdop": _number("Horizontal dilution of precision"),
         "speed_mps": _number("Speed over ground, m/s"),
         "course_deg": _number("Course over ground, degrees clockwise from true north"),
-    }, required=["t_arrival", "fix_time", "latitude", "longitude", "altitude", "quality", "satellites", "hdop",
-                 "speed_mps", "course_deg"]),
+    }, required=["t_arrival", "quality"]),
     TRUTH: _object(TRUTH, "Where the mock vessel really is at a tick (lockstep runs on the mock only)", {
-        "t": _number("Tick time, loop clock s", nullable=False),
-        "p": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3,
-              "description": "Pose [north m, east m, psi rad] of the centre of mass in the mission frame"},
-        "nu": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3,
-               "description": "Body velocity over ground [u m/s, v m/s, r rad/s]"},
-    }),
+        "t": _number("Tick time, loop clock s"),
+        "p": _numbers("Pose [north m, east m, psi rad] of the centre of mass in the mission frame", 3),
+        "nu": _numbers("Body velocity over ground [u m/s, v m/s, r rad/s]", 3),
+    }, required=["t"]),
     HEADING: _object(HEADING, "A compass heading as read", {
-        "t_arrival": _number("Loop monotonic time (s) when the sentence arrived", nullable=False),
+        "t_arrival": _number("Loop monotonic time when the sentence arrived, s"),
         "heading_deg": _number("Heading, degrees clockwise from north (as the compass sent it)"),
-        "reference": {"enum": ["magnetic", "true"], "description": "North the heading is measured from"},
-        "psi": _number("The same heading in the mission frame, radians (null if not converted)"),
-    }),
+        "reference": _choice("North the heading is measured from", ("magnetic", "true")),
+        "psi": _number("The same heading in the mission frame, rad (absent if not converted)"),
+    }, required=["t_arrival", "reference"]),
     STATE_ESTIMATE_SCHEMA: _object(STATE_ESTIMATE_SCHEMA, "The estimator's state at a tick", {
-        "t": _number("Tick time, loop monotonic s", nullable=False),
+        "t": _number("Tick time, loop monotonic s"),
         "p": _numbers("Pose [north m, east m, psi rad] in the mission NED frame", 3),
         "nu": _numbers("Body velocity [u m/s, v m/s, r rad/s]", 3),
-        "cov": _numbers("Covariance of (x, y, x_dot, y_dot, psi, r), 6x6 row-major, or null", 36, nullable=True),
-        "position_age": _number("Seconds since the last accepted fix"),
-        "heading_age": _number("Seconds since the last heading"),
-    }),
+        "cov": _numbers("Covariance of (x, y, x_dot, y_dot, psi, r), 6x6 row-major (absent: the estimator "
+                        "has none)", 36),
+        "position_age": _number("Time since the last accepted fix, s (absent before the first)"),
+        "heading_age": _number("Time since the last heading, s (absent before the first)"),
+    }, required=["t"]),
     REFERENCE: _object(REFERENCE, "The desired trajectory sampled at a tick", {
-        "t": _number("Tick time, loop monotonic s", nullable=False),
-        "p_d": _numbers("Desired pose [north, east, psi]", 3),
-        "p_d_dot": _numbers("Its first derivative", 3),
-        "p_d_ddot": _numbers("Its second derivative", 3),
+        "t": _number("Tick time, loop monotonic s"),
+        "p_d": _numbers("Desired pose [north m, east m, psi rad]", 3),
+        "p_d_dot": _numbers("Its first derivative [m/s, m/s, rad/s]", 3),
+        "p_d_ddot": _numbers("Its second derivative [m/s², m/s², rad/s²]", 3),
         "phase": _string("Phase of the plan (e.g. accelerate, coast, brake, hold)"),
         "leg": _integer("Index of the mission leg", minimum=0),
-    }),
+    }, required=["t", "phase", "leg"]),
     TRACKING: _object(TRACKING, "Tracking errors, the control law's demand and the drag estimate", {
-        "t": _number("Tick time, loop monotonic s", nullable=False),
-        "e_p": _numbers("Pose error R^T(psi)(p - p_d)", 3),
-        "e_nu": _numbers("Velocity error", 3),
+        "t": _number("Tick time, loop monotonic s"),
+        "error": _named("asvops.PoseError", "Tracking error p - p_d: estimate minus reference in the mission "
+                        "NED frame (what the run summary's errors are made of)", (
+                            ("north_m", "North error, m"), ("east_m", "East error, m"),
+                            ("heading_deg", "Heading error wrapped to (-180, 180], degrees"))),
+        "force": _named("asvops.Wrench", "tau_net: the net force and moment the control law demands, body frame",
+                        _FORCE),
+        "drag": _named("asvops.Drag", "d_hat: the adaptive drag estimate after this tick's update, the ten "
+                       "coefficients of D(nu) nu = V(nu) d", _DRAG),
+        "e_p": _numbers("Pose error R^T(psi)(p - p_d), body frame [m, m, rad]", 3),
+        "e_nu": _numbers("Velocity error nu - R^T(psi) p_d_dot [m/s, m/s, rad/s]", 3),
         "e": _numbers("Combined error e_nu + K_p e_p", 3),
-        "tau_net": _numbers("Net force and moment demanded [X N, Y N, N N m]", 3),
-        "d_hat": _numbers("Drag estimate d_hat", 10),
+        "tau_net": _numbers("Net force and moment demanded [X N, Y N, N N·m] (also in force)", 3),
+        "d_hat": _numbers("Drag estimate d_hat in the order " + ", ".join(DRAG_NAMES) + " (also in drag)", 10),
         "adapted": _boolean("Whether d_hat was updated on this tick"),
-        "hold": _string("Why thrust is held at zero, or null", nullable=True),
-    }),
+        "hold": _string("Why thrust is held at zero (absent: it is not)"),
+    }, required=["t", "adapted"]),
     ALLOCATION_SCHEMA: _object(ALLOCATION_SCHEMA, "The bounded thrust allocation of a tick", {
-        "t": _number("Tick time, loop monotonic s", nullable=False),
+        "t": _number("Tick time, loop monotonic s"),
+        "thrusters": {"type": "array", "description": "Per thruster, in the profile's order (thrusters[0] is the "
+                      "profile's first)",
+                      "items": {"title": "asvops.AllocatedThrust", "type": "object", "properties": {
+                          "thrust_N": _number("Thrust the allocation gives it, N"),
+                          "saturated": _boolean("Whether it is at a bound")}}},
+        "saturated_count": _integer("Number of thrusters at a bound", minimum=0),
+        "achieved_force": _named("asvops.Wrench", "The net force and moment the thrusts achieve, body frame",
+                                 _FORCE),
         "tau": _numbers("Thrust per thruster, N"),
-        "achieved": _numbers("Net force and moment the thrusts achieve", 3),
-        "residual": _number("Norm of the unmet demand"),
+        "achieved": _numbers("Net force and moment the thrusts achieve [X N, Y N, N N·m]", 3),
+        "residual": _number("Norm of the unmet demand |tau_net - B tau| (N and N·m mixed)"),
         "saturated": {"type": "array", "items": {"type": "boolean"}, "description": "Thruster at a bound"},
         "iterations": _integer("Solver iterations", minimum=0),
         "status": _string("Solver status"),
         "solve_time_s": _number("Wall time of the solve, s"),
-    }),
+    }, required=["t", "saturated", "saturated_count", "iterations", "status"]),
     MOTOR_COMMAND: _object(MOTOR_COMMAND, "Commands sent to the motor controllers", {
-        "t": _number("Tick time, loop monotonic s", nullable=False),
+        "t": _number("Tick time, loop monotonic s"),
+        "thrusters": {"type": "array", "description": "Per thruster, in the profile's order",
+                      "items": {"title": "asvops.ThrusterCommand", "type": "object", "properties": {
+                          "thrust_N": _number("Thrust asked of it, N"),
+                          "command": _integer("The integer sent (counts or permille)"),
+                          "output": _string("Where it went, e.g. roboteq0:A or rabbit:3")},
+                                "required": ["command"]}},
         "tau_N": _numbers("Thrust asked of each thruster, N"),
         "commands": {"type": "array", "items": {"type": "integer"},
                      "description": "The integer command per thruster as sent (counts or permille)"},
@@ -306,37 +379,48 @@ SCHEMAS: dict[str, dict] = {
         "outputs": {"type": "array", "items": {"type": "string"},
                     "description": "Where each command went, e.g. roboteq0:A or rabbit:3"},
         "sequence": _integer("Command counter", minimum=0),
-    }, required=["t", "tau_N", "commands", "wiring", "sequence"]),
+    }, required=["t", "thrusters", "commands", "wiring", "sequence"]),
     MOTOR_ACK: _object(MOTOR_ACK, "A motor controller's answer to a command", {
-        "t_arrival": _number("Loop monotonic time (s) of the answer", nullable=False),
+        "t_arrival": _number("Loop monotonic time of the answer, s"),
         "device": _string("Port name"),
         "ok": _boolean("Whether the controller accepted the command"),
         "detail": _string("What it answered, or what went wrong"),
     }),
     LOOP_TIMING_SCHEMA: _object(LOOP_TIMING_SCHEMA, "Timing of one control cycle", {
         "tick": _integer("Tick counter", minimum=0),
-        "t_tick": _number("Scheduled tick time, loop monotonic s", nullable=False),
-        "t_wall_start": _number("Monotonic time the cycle actually started, s"),
+        "t_tick": _number("Scheduled tick time, loop monotonic s"),
+        "t_wall_start": _number("Time the cycle actually started, loop monotonic s"),
         "step_s": _number("Duration of the step computation, s"),
         "jitter_s": _number("Start minus scheduled time, s"),
         "overrun": _boolean("Whether the cycle missed its deadline"),
-    }),
-    STEP_INPUTS: _object(STEP_INPUTS, "What the step function received on one tick; replay --rerun feeds it back. "
-                                      "Non-finite floats are the strings NaN, Infinity, -Infinity.", {
-        "t": {**_EXACT, "description": "Tick time, loop monotonic s"},
-        "fixes": {"type": "array", "description": "[t, north, east, quality, satellites|null, hdop|null]",
-                  "items": {"type": "array", "minItems": 6, "maxItems": 6,
-                            "prefixItems": [_EXACT, _EXACT, _EXACT, {"type": "integer"},
-                                            {"type": ["integer", "null"]}, _EXACT_OR_NULL]}},
-        "headings": {"type": "array", "description": "[t, psi]",
-                     "items": {"type": "array", "minItems": 2, "maxItems": 2, "prefixItems": [_EXACT, _EXACT]}},
-        "hold": _string("A reason from outside the step to zero thrust (overruns, a motor fault), or null",
-                        nullable=True),
+    }, required=["tick", "t_tick", "overrun"]),
+    STEP_INPUTS: _object(STEP_INPUTS, "What the step function received on one tick; replay --rerun feeds it back "
+                                      "bit for bit. A float that is not finite is left out of its field and "
+                                      "given as text in the object's nonfinite sub-object.", {
+        "t": _number("Tick time, loop monotonic s"),
+        "nonfinite": _nonfinite("asvops.StepInputs.nonfinite", ("t",)),
+        "fixes": {"type": "array", "description": "The position fixes that arrived since the last tick",
+                  "items": {"title": "asvops.StepFix", "type": "object", "properties": {
+                      "t": _number("Arrival time, loop monotonic s"),
+                      "north": _number("North in the mission frame, m"),
+                      "east": _number("East in the mission frame, m"),
+                      "quality": _integer("GGA fix quality"),
+                      "satellites": _integer("Satellites used (absent: not reported)"),
+                      "hdop": _number("Horizontal dilution of precision (absent: not reported)"),
+                      "nonfinite": _nonfinite("asvops.StepFix.nonfinite", ("t", "north", "east", "hdop")),
+                  }, "required": ["quality"]}},
+        "headings": {"type": "array", "description": "The headings that arrived since the last tick",
+                     "items": {"title": "asvops.StepHeading", "type": "object", "properties": {
+                         "t": _number("Arrival time, loop monotonic s"),
+                         "psi": _number("Heading in the mission frame, rad"),
+                         "nonfinite": _nonfinite("asvops.StepHeading.nonfinite", ("t", "psi")),
+                     }}},
+        "hold": _string("A reason from outside the step to zero thrust (overruns, a motor fault); absent: none"),
         "manual": _numbers("Joystick: the operator's demanded net force, body frame: surge N, sway N, yaw N·m "
                            "(absent when the tracking controller decides)", 3),
-    }, required=["t", "fixes", "headings"]),
+    }, required=["fixes", "headings"]),
     PLAN: _object(PLAN, "The trajectory as planned at the start: what replay needs to rebuild the reference", {
-        "t_start": _number("Loop time at which the reference starts, s", nullable=False),
+        "t_start": _number("Loop time at which the reference starts, s"),
         "start_pose": _numbers("Measured pose the plan starts from: north m, east m, heading rad", 3),
         "method": _string("Planner: feasible or paper"),
         "origin_lat": _number("Frame origin latitude, degrees"),
@@ -349,31 +433,52 @@ SCHEMAS: dict[str, dict] = {
         "holds_s": _numbers("Hold time of each planned waypoint, s"),
         "disabled_thrusters": {"type": "array", "items": {"type": "integer", "minimum": 0},
                                "description": "Thrusters left out of the allocation (lost), 0-based"},
-        "time_limit_s": _number("Mission time left at t_start, s (null: none)"),
+        "time_limit_s": _number("Mission time left at t_start, s (absent: none)"),
         "reason": _string("Why this plan was made: the start, or a thruster loss"),
         "station_keeping": _boolean("The reference holds start_pose until the run is stopped (joystick h, "
                                     "--hold-at-end); absent otherwise"),
-    }, required=("t_start", "start_pose", "method", "origin_lat", "origin_lon", "north", "declination_deg",
-                 "duration_s")),
-    SUMMARY: _object(SUMMARY, "Written once, when the run ends", {
+    }, required=("t_start", "start_pose", "method", "north", "first_waypoint", "disabled_thrusters", "reason")),
+    SUMMARY: _object(SUMMARY, "Written once, when the run ends; what is not known is left out", {
         "duration_s": _number("Length of the run, s"),
         "reason": _string("Why the run ended"),
-        "exit_code": _integer("The command's exit code", nullable=True),
+        "exit_code": _integer("The command's exit code"),
+        "outcome": _string("The exit code in one word: completed, aborted, preflight_failed, out_of_tolerance, "
+                           "stopped"),
         "counts": {"type": "object", "additionalProperties": {"type": "integer"},
-                   "description": "Counters of the run (ticks, overruns, fixes rejected, …)"},
-        "recorder": {"type": "object", "description": "The recorder's own counters",
-                     "properties": {"messages_written": {"type": "integer"}, "dropped": {"type": "integer"},
-                                    "rejected": {"type": "integer"}, "nonfinite_replaced": {"type": "integer"},
-                                    "bytes_written": {"type": "integer"},
-                                    "topics": {"type": "object", "additionalProperties": {"type": "integer"}},
-                                    "error": {"type": ["string", "null"]}}},
-        "clock": {"type": "string", "description": "The clock the run ran on: lockstep (a mock vessel's virtual "
-                  "time) or wall"},
+                   "description": "Counters of the run (cycles, missed cycles, …)",
+                   "properties": {"cycles": _integer("Control cycles run", minimum=0),
+                                  "missed_cycles": _integer("Cycles that missed their deadline", minimum=0)}},
+        "cycles": _integer("Control cycles run", minimum=0),
+        "missed_cycles": _integer("Cycles that missed their deadline", minimum=0),
+        **{key: _named("asvops.AxisErrors", f"{what} of the tracking error (estimate minus reference) per axis",
+                       (("north", "North, m"), ("east", "East, m"), ("heading", "Heading, degrees")))
+           for key, what in (("max_abs_error", "Largest absolute value"), ("rms_error", "Root mean square"),
+                             ("final_abs_error", "Absolute mean over the last seconds"))},
+        "within_tolerance": _boolean("Whether the final error is within the mission's tolerance"),
+        "saturated_fraction": _number("Fraction of cycles with a thruster at a bound"),
+        "hold_fraction": _number("Fraction of cycles with thrust held at zero"),
+        "faults": {"type": "array", "items": {"type": "string"}, "description": "What went wrong, once each"},
+        "recording": _string("The recording's path"),
+        "recording_bytes": _integer("Its size when the summary was made (0: not yet known)", minimum=0),
+        "clock": _string("The clock the run ran on: lockstep (a mock vessel's virtual time) or wall"),
         "command_latency_s": {"type": "object", "description": "GPS epoch to the last command it changed reaching "
                               "its controller, by the line speeds (absent: no fix changed a command)",
-                              "properties": {"median": {"type": "number"}, "max": {"type": "number"},
-                                             "count": {"type": "integer"}}},
-    }, required=["duration_s", "reason", "exit_code", "counts"]),
+                              "properties": {"median": _number("Median, s"), "max": _number("Largest, s"),
+                                             "count": _integer("Fixes counted", minimum=0)}},
+        "recorder": {"type": "object", "description": "The recorder's own counters",
+                     "properties": {"messages_written": _integer("Messages written", minimum=0),
+                                    "dropped": _integer("Messages lost to a full queue", minimum=0),
+                                    "rejected": _integer("Messages refused (unknown topic, bad time, not JSON)",
+                                                         minimum=0),
+                                    "nonfinite_replaced": _integer("Messages whose non-finite numbers the recorder "
+                                                                   "had to write as null", minimum=0),
+                                    "bytes_written": _integer("Message bytes written", minimum=0),
+                                    "topics": {"type": "object", "additionalProperties": {"type": "integer"},
+                                               "description": "Messages written per topic"},
+                                    "error": _string("Why writing failed (absent: it did not)")}},
+        "comparison": {"type": "object", "description": "A rerun's recording (replay log --rerun --out): how the "
+                                                        "rerun compares with the recording it reran"},
+    }, required=["duration_s", "reason", "counts"]),
 }
 """Schema name → JSON schema (draft 2020-12)."""
 
@@ -409,18 +514,52 @@ def _finite(value: Any, name: str) -> float:
 
 
 def _opt(value: Any) -> float | None:
-    """A float, or None for None and non-finite values (JSON has no NaN)."""
+    """A float, or None for None and non-finite values (JSON has no NaN: the caller leaves the key out)."""
     if value is None:
         return None
     x = float(value)
     return x if math.isfinite(x) else None
 
 
-def _floats(value: Any, name: str, n: int | None = None) -> list:
+def _floats(value: Any, name: str, n: int | None = None) -> list[float]:
+    """``value`` as a list of floats, its shape checked (non-finite entries kept: see :func:`_put_vector`)."""
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
         raise ShapeError(f"{name}: expected shape ({'n' if n is None else n},), got {arr.shape}")
-    return [x if math.isfinite(x) else None for x in arr.tolist()]
+    return arr.tolist()
+
+
+def _put(out: dict, key: str, value: Any) -> None:
+    """``out[key] = float(value)`` when it is a finite number; otherwise the key is left out."""
+    x = _opt(value)
+    if x is not None:
+        out[key] = x
+
+
+def _put_vector(out: dict, key: str, values: list[float]) -> None:
+    """``out[key] = values`` when every entry is finite; otherwise the whole array is left out (no nulls in
+    numeric arrays)."""
+    if all(math.isfinite(x) for x in values):
+        out[key] = values
+
+
+def _named_values(names: Iterable[str], values: Iterable[float]) -> dict:
+    """{name: value} for the finite values (the object form plots address by name)."""
+    return {k: x for k, x in zip(names, values) if math.isfinite(x)}
+
+
+_FORCE_NAMES = tuple(k for k, _ in _FORCE)
+
+
+def without_nulls(value: Any) -> Any:
+    """``value`` with every object entry that is None or a non-finite float left out, recursively (lists keep
+    their length: a None or non-finite entry there is for the caller to avoid)."""
+    if isinstance(value, Mapping):
+        return {str(k): without_nulls(v) for k, v in value.items()
+                if v is not None and not (isinstance(v, float) and not math.isfinite(v))}
+    if isinstance(value, (list, tuple)):
+        return [without_nulls(v) for v in value]
+    return value
 
 
 def location_fix(t_ns: int, lat: float, lon: float, alt: float | None = None, sigma_e: float | None = None,
@@ -496,52 +635,88 @@ def raw_data(message: Mapping) -> bytes:
 def gps_fix(t_arrival: float, latitude: float | None, longitude: float | None, altitude: float | None = None, *,
             quality: int = 1, satellites: int | None = None, hdop: float | None = None,
             speed_mps: float | None = None, course_deg: float | None = None, fix_time: str | None = None) -> dict:
-    """An ``asvops.GpsFix``: everything the receiver said about one fix."""
-    return {"t_arrival": float(t_arrival), "fix_time": fix_time, "latitude": _opt(latitude),
-            "longitude": _opt(longitude), "altitude": _opt(altitude), "quality": int(quality),
-            "satellites": None if satellites is None else int(satellites), "hdop": _opt(hdop),
-            "speed_mps": _opt(speed_mps), "course_deg": _opt(course_deg)}
+    """An ``asvops.GpsFix``: everything the receiver said about one fix (what it did not say is left out)."""
+    out: dict[str, Any] = {"t_arrival": float(t_arrival)}
+    if fix_time is not None:
+        out["fix_time"] = str(fix_time)
+    for key, value in (("latitude", latitude), ("longitude", longitude), ("altitude", altitude)):
+        _put(out, key, value)
+    out["quality"] = int(quality)
+    if satellites is not None:
+        out["satellites"] = int(satellites)
+    for key, value in (("hdop", hdop), ("speed_mps", speed_mps), ("course_deg", course_deg)):
+        _put(out, key, value)
+    return out
 
 
 def mock_truth(t: float, pose: Sequence[float], nu: Sequence[float]) -> dict:
     """An ``asvops.MockTruth``."""
-    return {"t": float(t), "p": [float(x) for x in pose], "nu": [float(x) for x in nu]}
+    out: dict[str, Any] = {"t": float(t)}
+    _put_vector(out, "p", _floats(pose, "pose", 3))
+    _put_vector(out, "nu", _floats(nu, "nu", 3))
+    return out
 
 
 def heading(t_arrival: float, heading_deg: float, reference: str = "magnetic", psi: float | None = None) -> dict:
     """An ``asvops.Heading``."""
     if reference not in ("magnetic", "true"):
         raise InputError(f"reference: expected 'magnetic' or 'true', got {reference!r}")
-    return {"t_arrival": float(t_arrival), "heading_deg": _opt(heading_deg), "reference": reference,
-            "psi": _opt(psi)}
+    out: dict[str, Any] = {"t_arrival": float(t_arrival)}
+    _put(out, "heading_deg", heading_deg)
+    out["reference"] = reference
+    _put(out, "psi", psi)
+    return out
 
 
 def state_estimate(t: float, p: Any, nu: Any, cov: Any, position_age: float, heading_age: float) -> dict:
     """An ``asvops.StateEstimate``; ``cov`` is a 6×6 array (or 36 numbers) or None."""
-    c = None
+    out: dict[str, Any] = {"t": float(t)}
+    _put_vector(out, "p", _floats(p, "p", 3))
+    _put_vector(out, "nu", _floats(nu, "nu", 3))
     if cov is not None:
         arr = np.asarray(cov, dtype=np.float64)
         if arr.size != 36 or arr.shape not in ((6, 6), (36,)):
             raise ShapeError(f"cov: expected shape (6, 6), got {arr.shape}")
-        c = _floats(arr.ravel(), "cov", 36)
-    return {"t": float(t), "p": _floats(p, "p", 3), "nu": _floats(nu, "nu", 3), "cov": c,
-            "position_age": _opt(position_age), "heading_age": _opt(heading_age)}
+        _put_vector(out, "cov", arr.ravel().tolist())
+    _put(out, "position_age", position_age)
+    _put(out, "heading_age", heading_age)
+    return out
 
 
 def reference(t: float, p_d: Any, p_d_dot: Any, p_d_ddot: Any, phase: str, leg: int) -> dict:
     """An ``asvops.Reference``; ``phase`` may be an enum (its ``value`` or name is written)."""
     ph = getattr(phase, "value", phase)
-    return {"t": float(t), "p_d": _floats(p_d, "p_d", 3), "p_d_dot": _floats(p_d_dot, "p_d_dot", 3),
-            "p_d_ddot": _floats(p_d_ddot, "p_d_ddot", 3), "phase": str(ph), "leg": int(leg)}
+    out: dict[str, Any] = {"t": float(t)}
+    _put_vector(out, "p_d", _floats(p_d, "p_d", 3))
+    _put_vector(out, "p_d_dot", _floats(p_d_dot, "p_d_dot", 3))
+    _put_vector(out, "p_d_ddot", _floats(p_d_ddot, "p_d_ddot", 3))
+    out["phase"] = str(ph)
+    out["leg"] = int(leg)
+    return out
 
 
 def tracking(t: float, e_p: Any, e_nu: Any, e: Any, tau_net: Any, d_hat: Any, adapted: bool,
-             hold: str | None) -> dict:
-    """An ``asvops.Tracking``."""
-    return {"t": float(t), "e_p": _floats(e_p, "e_p", 3), "e_nu": _floats(e_nu, "e_nu", 3),
-            "e": _floats(e, "e", 3), "tau_net": _floats(tau_net, "tau_net", 3),
-            "d_hat": _floats(d_hat, "d_hat", 10), "adapted": bool(adapted),
-            "hold": None if hold is None else str(hold)}
+             hold: str | None, *, p: Any = None, p_d: Any = None) -> dict:
+    """An ``asvops.Tracking``. With the estimate's pose ``p`` and the reference's ``p_d`` it also holds the
+    tracking error p − p_d in the NED frame (``error``: north m, east m, heading degrees, wrapped)."""
+    out: dict[str, Any] = {"t": float(t)}
+    if p is not None and p_d is not None:
+        dp = [a - b for a, b in zip(_floats(p, "p", 3), _floats(p_d, "p_d", 3))]
+        if math.isfinite(dp[2]):
+            dp[2] = math.degrees(wrap_angle(dp[2]))
+        out["error"] = _named_values(("north_m", "east_m", "heading_deg"), dp)
+    tau_l, d_l = _floats(tau_net, "tau_net", 3), _floats(d_hat, "d_hat", 10)
+    out["force"] = _named_values(_FORCE_NAMES, tau_l)
+    out["drag"] = _named_values(DRAG_NAMES, d_l)
+    _put_vector(out, "e_p", _floats(e_p, "e_p", 3))
+    _put_vector(out, "e_nu", _floats(e_nu, "e_nu", 3))
+    _put_vector(out, "e", _floats(e, "e", 3))
+    _put_vector(out, "tau_net", tau_l)
+    _put_vector(out, "d_hat", d_l)
+    out["adapted"] = bool(adapted)
+    if hold is not None:
+        out["hold"] = str(hold)
+    return out
 
 
 def allocation(t: float, tau: Any, achieved: Any, residual: float, saturated: Any, iterations: int, status: Any,
@@ -551,9 +726,17 @@ def allocation(t: float, tau: Any, achieved: Any, residual: float, saturated: An
     sat = [bool(s) for s in np.asarray(saturated).ravel().tolist()]
     if len(sat) != len(tau_l):
         raise ShapeError(f"saturated: expected shape ({len(tau_l)},) like tau, got ({len(sat)},)")
-    return {"t": float(t), "tau": tau_l, "achieved": _floats(achieved, "achieved", 3), "residual": _opt(residual),
-            "saturated": sat, "iterations": int(iterations), "status": str(getattr(status, "value", status)),
-            "solve_time_s": _opt(solve_time_s)}
+    ach = _floats(achieved, "achieved", 3)
+    out: dict[str, Any] = {"t": float(t),
+                           "thrusters": [{**_named_values(("thrust_N",), (x,)), "saturated": s}
+                                         for x, s in zip(tau_l, sat)],
+                           "saturated_count": sum(sat), "achieved_force": _named_values(_FORCE_NAMES, ach)}
+    _put_vector(out, "tau", tau_l)
+    _put_vector(out, "achieved", ach)
+    _put(out, "residual", residual)
+    out.update({"saturated": sat, "iterations": int(iterations), "status": str(getattr(status, "value", status))})
+    _put(out, "solve_time_s", solve_time_s)
+    return out
 
 
 def motor_command(t: float, tau_n: Any, commands: Any, wiring: str, sequence: int,
@@ -563,9 +746,18 @@ def motor_command(t: float, tau_n: Any, commands: Any, wiring: str, sequence: in
     cmd = [int(c) for c in np.asarray(commands).ravel().tolist()]
     if len(cmd) != len(tau_l):
         raise ShapeError(f"commands: expected shape ({len(tau_l)},) like tau_n, got ({len(cmd)},)")
-    out = {"t": float(t), "tau_N": tau_l, "commands": cmd, "wiring": str(wiring), "sequence": int(sequence)}
-    if outputs is not None:
-        out["outputs"] = [str(o) for o in outputs]
+    outs = None if outputs is None else [str(o) for o in outputs]
+    if outs is not None and len(outs) != len(cmd):
+        raise ShapeError(f"outputs: expected shape ({len(cmd)},) like commands, got ({len(outs)},)")
+    per = [{**_named_values(("thrust_N",), (x,)), "command": c} for x, c in zip(tau_l, cmd)]
+    if outs is not None:
+        for item, o in zip(per, outs):
+            item["output"] = o
+    out: dict[str, Any] = {"t": float(t), "thrusters": per}
+    _put_vector(out, "tau_N", tau_l)
+    out.update({"commands": cmd, "wiring": str(wiring), "sequence": int(sequence)})
+    if outs is not None:
+        out["outputs"] = outs
     return out
 
 
@@ -576,19 +768,55 @@ def motor_ack(t_arrival: float, device: str, ok: bool, detail: str = "") -> dict
 
 def loop_timing(tick: int, t_tick: float, t_wall_start: float, step_s: float, jitter_s: float,
                 overrun: bool) -> dict:
-    """An ``asvops.LoopTiming``."""
-    return {"tick": int(tick), "t_tick": float(t_tick), "t_wall_start": _opt(t_wall_start), "step_s": _opt(step_s),
-            "jitter_s": _opt(jitter_s), "overrun": bool(overrun)}
+    """An ``asvops.LoopTiming`` (a time that is not known, e.g. a rerun's jitter, is left out)."""
+    out: dict[str, Any] = {"tick": int(tick), "t_tick": float(t_tick)}
+    _put(out, "t_wall_start", t_wall_start)
+    _put(out, "step_s", step_s)
+    _put(out, "jitter_s", jitter_s)
+    out["overrun"] = bool(overrun)
+    return out
 
 
-def _exact(x: Any) -> float | str:
-    x = float(x)
-    if math.isfinite(x):
-        return x
+# ------------------------------------------------------------------------- step inputs, exact to the last bit
+
+def _nonfinite_text(x: float) -> str:
     return "NaN" if x != x else ("Infinity" if x > 0 else "-Infinity")
 
 
+def _put_exact(out: dict, key: str, value: Any) -> None:
+    """``out[key]`` = the float ``value`` if finite (JSON writes it with ``repr``: exact), else its text under
+    ``out["nonfinite"][key]``."""
+    x = float(value)
+    if math.isfinite(x):
+        out[key] = x
+    else:
+        out.setdefault("nonfinite", {})[key] = _nonfinite_text(x)
+
+
+def _get_exact(obj: Mapping, key: str, *, optional: bool = False) -> float | None:
+    """Undo :func:`_put_exact`; a field in neither place is None if ``optional``, else an error."""
+    nonfinite = obj.get("nonfinite")
+    if nonfinite is not None and not isinstance(nonfinite, Mapping):
+        raise InputError(f"nonfinite: expected an object, got {nonfinite!r}")
+    text = None if nonfinite is None else nonfinite.get(key)
+    if key in obj:
+        x = obj[key]
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise InputError(f"{key}: expected a number, got {x!r}")
+        if text is not None:
+            raise InputError(f"{key}: both a number ({x!r}) and nonfinite.{key} ({text!r})")
+        return float(x)
+    if text is None:
+        if optional:
+            return None
+        raise InputError(f"{key}: missing (neither a number nor nonfinite.{key})")
+    if text not in _NONFINITE:
+        raise InputError(f"nonfinite.{key}: expected one of {', '.join(_NONFINITE)}, got {text!r}")
+    return float(text.replace("Infinity", "inf"))
+
+
 def _unexact(x: Any) -> float:
+    """A float of the older encoding (before the portable schemas): a number, or "NaN"/"Infinity"/"-Infinity"."""
     if isinstance(x, str):
         if x not in _NONFINITE:
             raise InputError(f"expected a number or one of {_NONFINITE}, got {x!r}")
@@ -602,43 +830,102 @@ def _field(item: Any, name: str, index: int) -> Any:
     return getattr(item, name) if hasattr(item, name) else item[index]
 
 
+def _integer_or_none(x: Any, name: str) -> int | None:
+    if x is None:
+        return None
+    if isinstance(x, bool) or not isinstance(x, int):
+        raise InputError(f"{name}: expected an integer, got {x!r}")
+    return x
+
+
 def step_inputs(t: float, fixes: Iterable[Any] = (), headings: Iterable[Any] = (), hold: str | None = None,
                 manual: Sequence[float] | None = None) -> dict:
     """An ``asvops.StepInputs``. ``fixes`` are objects with ``t, north, east, quality, satellites, hdop`` (the
     runtime's ``Fix``) or sequences in that order; ``headings`` have ``t, psi``. Floats are kept exactly
-    (non-finite ones as strings, see the module docstring)."""
+    (non-finite ones as text in ``nonfinite``, see the module docstring); a satellite count or HDOP that is
+    None is left out."""
+    out: dict[str, Any] = {}
+    _put_exact(out, "t", t)
     fx = []
     for f in fixes:
+        item: dict[str, Any] = {}
+        for key, index in (("t", 0), ("north", 1), ("east", 2)):
+            _put_exact(item, key, _field(f, key, index))
+        item["quality"] = int(_field(f, "quality", 3))
         sats = _field(f, "satellites", 4)
+        if sats is not None:
+            item["satellites"] = int(sats)
         hdop = _field(f, "hdop", 5)
-        fx.append([_exact(_field(f, "t", 0)), _exact(_field(f, "north", 1)), _exact(_field(f, "east", 2)),
-                   int(_field(f, "quality", 3)), None if sats is None else int(sats),
-                   None if hdop is None else _exact(hdop)])
-    hd = [[_exact(_field(h, "t", 0)), _exact(_field(h, "psi", 1))] for h in headings]
-    out = {"t": _exact(t), "fixes": fx, "headings": hd, "hold": hold}
+        if hdop is not None:
+            _put_exact(item, "hdop", hdop)
+        fx.append(item)
+    hd = []
+    for h in headings:
+        item = {}
+        _put_exact(item, "t", _field(h, "t", 0))
+        _put_exact(item, "psi", _field(h, "psi", 1))
+        hd.append(item)
+    out["fixes"] = fx
+    out["headings"] = hd
+    if hold is not None:
+        out["hold"] = str(hold)
     if manual is not None:
         out["manual"] = [float(x) for x in manual]
     return out
 
 
+def _decode_fix(f: Any) -> tuple:
+    if isinstance(f, list):  # the older form: [t, north, east, quality, satellites|null, hdop|null]
+        return (_unexact(f[0]), _unexact(f[1]), _unexact(f[2]), int(f[3]), None if f[4] is None else int(f[4]),
+                None if f[5] is None else _unexact(f[5]))
+    quality = _integer_or_none(f.get("quality"), "quality")
+    if quality is None:
+        raise InputError("quality: missing")
+    return (_get_exact(f, "t"), _get_exact(f, "north"), _get_exact(f, "east"), quality,
+            _integer_or_none(f.get("satellites"), "satellites"), _get_exact(f, "hdop", optional=True))
+
+
+def _decode_heading(h: Any) -> tuple:
+    if isinstance(h, list):  # the older form: [t, psi]
+        return _unexact(h[0]), _unexact(h[1])
+    return _get_exact(h, "t"), _get_exact(h, "psi")
+
+
 def decode_step_inputs(message: Mapping) -> tuple[float, list[tuple], list[tuple]]:
     """Undo :func:`step_inputs`: ``(t, [(t, north, east, quality, satellites, hdop)…], [(t, psi)…])`` with every
-    float as the step saw it."""
+    float as the step saw it. Recordings made before the portable schemas (lists, non-finite floats as
+    strings in place) are read too."""
     try:
-        fixes = [(_unexact(f[0]), _unexact(f[1]), _unexact(f[2]), int(f[3]), None if f[4] is None else int(f[4]),
-                  None if f[5] is None else _unexact(f[5])) for f in message["fixes"]]
-        headings = [(_unexact(h[0]), _unexact(h[1])) for h in message["headings"]]
-        return _unexact(message["t"]), fixes, headings
-    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        t = _unexact(message["t"]) if "t" in message and isinstance(message["t"], str) else _get_exact(message, "t")
+        fixes = [_decode_fix(f) for f in message["fixes"]]
+        headings = [_decode_heading(h) for h in message["headings"]]
+        return t, fixes, headings
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError, InputError) as exc:
         raise InputError(f"not an {STEP_INPUTS} message: {exc}") from None
+
+
+def step_inputs_time(message: Mapping) -> float | None:
+    """The tick time of an ``asvops.StepInputs`` message (either encoding), or None if it has none."""
+    try:
+        t = message.get("t")
+        if isinstance(t, str):
+            return _unexact(t)
+        return _get_exact(message, "t")
+    except (InputError, AttributeError, TypeError):
+        return None
 
 
 def run_summary(duration_s: float | None, reason: str, exit_code: int | None,
                 counts: Mapping[str, int] | None = None) -> dict:
-    """An ``asvops.Summary`` as the loop knows it; the recorder adds its own counters when it writes it."""
-    return {"duration_s": _opt(duration_s), "reason": str(reason),
-            "exit_code": None if exit_code is None else int(exit_code),
-            "counts": {str(k): int(v) for k, v in (counts or {}).items()}}
+    """An ``asvops.Summary`` as the loop knows it; the recorder adds its own counters when it writes it (and
+    the duration if it is None here)."""
+    out: dict[str, Any] = {}
+    _put(out, "duration_s", duration_s)
+    out["reason"] = str(reason)
+    if exit_code is not None:
+        out["exit_code"] = int(exit_code)
+    out["counts"] = {str(k): int(v) for k, v in (counts or {}).items()}
+    return out
 
 
 def plan(t_start: float, start_pose: Any, method: str, origin_lat: float, origin_lon: float, north: str,
@@ -647,14 +934,20 @@ def plan(t_start: float, start_pose: Any, method: str, origin_lat: float, origin
          time_limit_s: float | None = None, reason: str = "start", station_keeping: bool = False) -> dict:
     """An ``asvops.Plan``: the measured start pose and frame the run's reference was planned from; a re-plan
     (a thruster lost) adds which waypoints and holds remain, the thrusters left out and the time left."""
-    out = {"t_start": float(t_start), "start_pose": _floats(start_pose, "start_pose", 3), "method": str(method),
-           "origin_lat": _opt(origin_lat), "origin_lon": _opt(origin_lon), "north": str(north),
-           "declination_deg": _opt(declination_deg), "duration_s": _opt(duration_s),
-           "first_waypoint": int(first_waypoint), "disabled_thrusters": sorted(int(i) for i in disabled_thrusters),
-           "time_limit_s": None if time_limit_s is None or not math.isfinite(time_limit_s) else float(time_limit_s),
-           "reason": str(reason)}
+    out: dict[str, Any] = {"t_start": float(t_start)}
+    _put_vector(out, "start_pose", _floats(start_pose, "start_pose", 3))
+    out["method"] = str(method)
+    _put(out, "origin_lat", origin_lat)
+    _put(out, "origin_lon", origin_lon)
+    out["north"] = str(north)
+    _put(out, "declination_deg", declination_deg)
+    _put(out, "duration_s", duration_s)
+    out["first_waypoint"] = int(first_waypoint)
+    out["disabled_thrusters"] = sorted(int(i) for i in disabled_thrusters)
+    _put(out, "time_limit_s", time_limit_s)
+    out["reason"] = str(reason)
     if holds_s is not None:
-        out["holds_s"] = _floats(list(holds_s), "holds_s")
+        _put_vector(out, "holds_s", _floats(list(holds_s), "holds_s"))
     if station_keeping:
         out["station_keeping"] = True
     return out

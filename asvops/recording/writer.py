@@ -469,9 +469,9 @@ class Recorder:
         if msg.get("duration_s") is None:
             msg["duration_s"] = max(0.0, (now - self._t_start_ns) / 1e9)
         msg.setdefault("reason", "")
-        msg.setdefault("exit_code", None)
         msg.setdefault("counts", {})
-        msg["recorder"] = self.counters()
+        # an unknown exit code or no error is left out, as everywhere in the recording (its schemas have no null)
+        msg["recorder"] = {k: v for k, v in self.counters().items() if v is not None}
         self._write_one(T.RUN_SUMMARY, now if t is None else t, msg)
 
     def _close_stream(self) -> None:

@@ -21,8 +21,9 @@ _PROGRESS_EVERY = 2048  # messages between progress callbacks
 
 @dataclass(frozen=True, slots=True, eq=False)
 class RecordedTick:
-    """One control cycle as recorded. Lists are as the JSON had them (None for a non-finite number); any
-    output may be None when the loop did not record it (no estimate yet, or the file ends inside the tick).
+    """One control cycle as recorded. Lists are as the JSON had them (a list with a non-finite number is not
+    recorded; older recordings hold None for it); any output may be None when the loop did not record it (no
+    estimate yet, or the file ends inside the tick).
 
     ``t`` is the tick time (loop seconds), ``log_ns`` the messages' MCAP log time, ``inputs`` the step's exact
     inputs (None when not decoded), ``held`` whether thrust was held (no estimate, or a hold reason).
@@ -93,16 +94,6 @@ def _three(v: object) -> list | None:
     return v if type(v) is list and len(v) == 3 else None
 
 
-def _tick_time(msg: Mapping) -> float | None:
-    t = msg.get("t")
-    if isinstance(t, str):  # StepInputs writes non-finite floats as strings
-        try:
-            return float(t.replace("Infinity", "inf"))
-        except ValueError:
-            return None
-    return float(t) if isinstance(t, (int, float)) and not isinstance(t, bool) else None
-
-
 def read_ticks(recording: Recording, *, decode_inputs: bool = True,
                observe: Callable[[str, int, dict], None] | None = None,
                extra_topics: Iterable[str] = (),
@@ -144,7 +135,7 @@ def read_ticks(recording: Recording, *, decode_inputs: bool = True,
             if decode_inputs:
                 t, inputs = _decode_inputs(msg, f"{recording.path}: /loop/inputs at log time {log_ns} ns")
             else:
-                t, inputs = _tick_time(msg), None
+                t, inputs = T.step_inputs_time(msg), None
             cur = _Building(log_ns, t, inputs, tuple(plans)) if t is not None else None
             plans = []
             continue

@@ -102,7 +102,7 @@ class RerunWriter:
         """Finish the file with a run summary holding the comparison."""
         summary = T.run_summary(None, report.ended, None, {"cycles": report.ticks,
                                                            "commands_changed": report.commands_changed})
-        summary["comparison"] = report.to_dict()
+        summary["comparison"] = T.without_nulls(report.to_dict())  # what is not known is left out
         self._rec.close(summary, log_time_ns=self._last_ns or None)  # on the recording's time line
         if self._rec.failed:
             raise RecordingError(f"writing the rerun to {self.path} failed: {self._rec.error}")

@@ -60,8 +60,10 @@ def reference(ref, phase) -> dict:
     return T.reference(ref.t, ref.p_d, ref.p_d_dot, ref.p_d_ddot, phase.text, phase.index)
 
 
-def tracking(t: float, control, hold: str | None) -> dict:
-    return T.tracking(t, control.e_p, control.e_nu, control.e, control.tau_net, control.d_hat, control.adapted, hold)
+def tracking(t: float, control, hold: str | None, p=None, p_d=None) -> dict:
+    # with the estimate's pose and the reference: the tracking error p − p_d by name, for plots
+    return T.tracking(t, control.e_p, control.e_nu, control.e, control.tau_net, control.d_hat, control.adapted, hold,
+                      p=p, p_d=p_d)
 
 
 def allocation(t: float, a) -> dict:
@@ -93,7 +95,8 @@ def tick_messages(index: int, tick: float, t_ns: int, started: float, inputs, ou
         msgs.append((POSE, pose(t_ns, out.estimate.p)))
     msgs.append((REFERENCE, reference(out.reference, out.phase)))
     if out.control is not None:
-        msgs.append((TRACKING, tracking(tick, out.control, out.hold)))
+        p = None if out.estimate is None else out.estimate.p
+        msgs.append((TRACKING, tracking(tick, out.control, out.hold, p, out.reference.p_d)))
     if out.allocation is not None:
         msgs.append((ALLOCATION, allocation(tick, out.allocation)))
     msgs.append((COMMAND, motor_command(tick, tau, commands, wiring, index)))
@@ -105,5 +108,5 @@ def summary(s) -> dict:
     d = asdict(s)
     out = T.run_summary(s.duration_s, s.reason, s.exit_code,
                         {"cycles": s.cycles, "missed_cycles": s.missed_cycles})
-    out.update({k: v for k, v in d.items() if k not in out and not (k == "command_latency_s" and v is None)})
-    return out
+    out.update({k: v for k, v in d.items() if k not in out})
+    return T.without_nulls(out)  # what is not known is left out (the schema has no nulls)

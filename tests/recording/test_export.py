@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
+from asvops.core.model import DRAG_NAMES
 from asvops.errors import InputError
 from asvops.recording import Recorder, open_recording
 from asvops.recording import topics as T
@@ -59,7 +60,7 @@ def known(tmp_path_factory):
         t_ns = T0 + i * 100_000_000 + int(rng.integers(0, 1000))
         d_hat = [nasty_float(rng) for _ in range(10)]
         if i % 7 == 3:
-            d_hat[int(rng.integers(10))] = math.nan  # the builder writes it as null
+            d_hat[int(rng.integers(10))] = math.nan  # the builder leaves d_hat and that drag coefficient out
         msgs.append((T.CONTROL_TRACKING, t_ns, T.tracking(
             nasty_float(rng), [nasty_float(rng) for _ in range(3)], [nasty_float(rng) for _ in range(3)],
             [nasty_float(rng) for _ in range(3)], [nasty_float(rng) for _ in range(3)], d_hat,
@@ -85,12 +86,32 @@ def read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
 
 
 def expected_tracking_row(m: dict) -> dict:
-    """The flat columns of an asvops.Tracking message, written out by hand from its schema."""
-    row = {"t": m["t"], "adapted": m["adapted"], "hold": m["hold"]}
+    """The flat columns of an asvops.Tracking message that it fills, written out by hand from its schema (a
+    field the message leaves out leaves its columns empty)."""
+    row = {"t": m["t"], "adapted": m["adapted"]}
+    if "hold" in m:
+        row["hold"] = m["hold"]
+    for name in ("error", "force", "drag"):
+        for key, value in m.get(name, {}).items():
+            row[f"{name}.{key}"] = value
     for name, n in (("e_p", 3), ("e_nu", 3), ("e", 3), ("tau_net", 3), ("d_hat", 10)):
-        for i in range(n):
-            row[f"{name}.{i}"] = m[name][i]
+        if name in m:
+            for i in range(n):
+                row[f"{name}.{i}"] = m[name][i]
     return row
+
+
+def assert_row(cells: dict, m: dict) -> None:
+    """A CSV row of /control/tracking holds exactly the message's values, and nothing where it has none."""
+    exp = expected_tracking_row(m)
+    assert set(exp) <= set(cells)
+    for key, text in cells.items():
+        if key == "log_time_s":
+            continue
+        if key in exp:
+            assert same(cell_value(text, exp[key]), exp[key]), (key, text, exp[key])
+        else:
+            assert text == "", (key, text)
 
 
 def cell_value(text: str, like):
@@ -128,10 +149,8 @@ def test_csv_gives_back_exactly_the_values_written(known, tmp_path):
     for row, (t_ns, m) in zip(rows, written):
         cells = dict(zip(header, row, strict=True))
         assert float(cells["log_time_s"]) == (t_ns - start) / 1e9
-        exp = expected_tracking_row(json.loads(json.dumps(m)))  # the null a NaN became
-        assert set(cells) == set(exp) | {"log_time_s"}
-        for key, value in exp.items():
-            assert same(cell_value(cells[key], value), value), (key, cells[key], value)
+        assert_row(cells, m)
+    assert {"drag.X_u", "force.surge_N", "d_hat.9", "hold"} <= set(header)
 
 
 def test_csv_commands_raw_bytes_and_events(known, tmp_path):
@@ -139,12 +158,15 @@ def test_csv_commands_raw_bytes_and_events(known, tmp_path):
     paths = export_csv(rec, tmp_path, topics=[T.MOTORS_COMMAND, "/raw/gps/rx", T.EVENTS])
     assert set(paths) == {T.MOTORS_COMMAND, "/raw/gps/rx", T.EVENTS}
     header, rows = read_csv(paths[T.MOTORS_COMMAND])
-    assert header == ["log_time_s", "t"] + [f"tau_N.{i}" for i in range(6)] + [f"commands.{i}" for i in range(6)] \
-        + ["wiring", "sequence"]
+    per = [f"thrusters.{i}.{k}" for i in range(6) for k in ("thrust_N", "command")]
+    assert header == ["log_time_s", "t"] + per + [f"tau_N.{i}" for i in range(6)] \
+        + [f"commands.{i}" for i in range(6)] + ["wiring", "sequence"]
     for row, (_, m) in zip(rows, messages_of(msgs, T.MOTORS_COMMAND), strict=True):
-        assert [float(x).hex() for x in row[2:8]] == [x.hex() for x in m["tau_N"]]
-        assert [int(x) for x in row[8:14]] == m["commands"]
-        assert row[14] == "roboteq" and int(row[15]) == m["sequence"]
+        assert [float(x).hex() for x in row[2:14:2]] == [x.hex() for x in m["tau_N"]]
+        assert [int(x) for x in row[3:14:2]] == m["commands"]
+        assert [float(x).hex() for x in row[14:20]] == [x.hex() for x in m["tau_N"]]
+        assert [int(x) for x in row[20:26]] == m["commands"]
+        assert row[26] == "roboteq" and int(row[27]) == m["sequence"]
     header, rows = read_csv(paths["/raw/gps/rx"])
     for row, (_, m) in zip(rows, messages_of(msgs, "/raw/gps/rx"), strict=True):
         cells = dict(zip(header, row))
@@ -158,20 +180,24 @@ def test_csv_commands_raw_bytes_and_events(known, tmp_path):
 def test_arrays_match_the_messages(known):
     rec, msgs = known
     a = topic_arrays(rec, T.CONTROL_TRACKING)
-    written = [json.loads(json.dumps(m)) for _, m in messages_of(msgs, T.CONTROL_TRACKING)]
-    d_hat = np.array([[np.nan if x is None else x for x in m["d_hat"]] for m in written])
+    written = [m for _, m in messages_of(msgs, T.CONTROL_TRACKING)]
+    # a d_hat with a NaN in it is left out whole (its ten columns NaN there); drag keeps the finite nine
+    d_hat = np.array([m["d_hat"] if "d_hat" in m else [np.nan] * 10 for m in written])
     got = np.column_stack([a[f"d_hat.{j}"] for j in range(10)])
     assert got.dtype == np.float64 and np.isnan(got).sum() == np.isnan(d_hat).sum() > 0
     np.testing.assert_array_equal(got, d_hat)
+    drag = np.column_stack([a[f"drag.{name}"] for name in DRAG_NAMES])
+    assert drag.dtype == np.float64 and np.isnan(drag).sum() == sum("d_hat" not in m for m in written) > 0
+    np.testing.assert_array_equal(drag[~np.isnan(d_hat)], d_hat[~np.isnan(d_hat)])
     assert a["adapted"].dtype == bool and a["adapted"].tolist() == [m["adapted"] for m in written]
-    assert a["hold"].dtype == object and a["hold"].tolist() == [m["hold"] for m in written]
+    assert a["hold"].dtype == object and a["hold"].tolist() == [m.get("hold") for m in written]
     times = [t for t, _ in messages_of(msgs, T.CONTROL_TRACKING)]
     np.testing.assert_array_equal(a["log_time_s"], (np.array(times) - rec.start_ns) / 1e9)
     assert next(iter(a)) == "log_time_s"
     # cov is null in every third message: its 36 columns are NaN there, numbers elsewhere
     est = topic_arrays(rec, T.STATE_ESTIMATE)
     cov = np.column_stack([est[f"cov.{i}"] for i in range(36)])
-    none = np.array([m["cov"] is None for _, m in messages_of(msgs, T.STATE_ESTIMATE)])
+    none = np.array(["cov" not in m for _, m in messages_of(msgs, T.STATE_ESTIMATE)])
     assert np.isnan(cov[none]).all() and np.isfinite(cov[~none]).all() and none.any()
     cmd = topic_arrays(rec, T.MOTORS_COMMAND)
     assert cmd["commands.3"].dtype == np.int64 and cmd["wiring"].dtype == object
@@ -299,16 +325,15 @@ def test_every_topic_of_a_real_run_exports(real_recording, tmp_path):
     # the tracking CSV against the messages themselves
     header, rows = read_csv(paths[T.CONTROL_TRACKING])
     for row, (_, _, m) in zip(rows, rec.messages(T.CONTROL_TRACKING), strict=True):
-        cells = dict(zip(header, row))
-        for key, value in expected_tracking_row(m).items():
-            assert same(cell_value(cells[key], value), value), key
-    # the step inputs' lists of fixes: one JSON column when their length varies, else one column per element
+        assert_row(dict(zip(header, row)), m)
+    # the step inputs' lists of fixes: one JSON column when their length varies, else one column per field
     header, rows = read_csv(paths[T.LOOP_INPUTS])
     recorded = [m["fixes"] for _, _, m in rec.messages(T.LOOP_INPUTS)]
     if len({len(f) for f in recorded}) > 1:
         fixes = header.index("fixes")
         assert [json.loads(r[fixes]) for r in rows] == recorded
     else:  # a lockstep run: one 10 Hz fix at every 10 Hz tick
-        n, width = len(recorded[0]), len(recorded[0][0])
-        columns = [header.index(f"fixes.{i}.{j}") for i in range(n) for j in range(width)]
-        assert [[float(r[c]) for c in columns] for r in rows] == [[float(x) for f in fs for x in f] for fs in recorded]
+        for r, fs in zip(rows, recorded, strict=True):
+            cells = dict(zip(header, r))
+            assert all(same(cell_value(cells[f"fixes.{i}.{k}"], v), v)
+                       for i, f in enumerate(fs) for k, v in f.items())

@@ -4,6 +4,7 @@ every schema is a valid JSON schema, and every builder's output validates agains
 import json
 import math
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,66 +12,53 @@ from hypothesis import given
 from hypothesis import strategies as st
 from jsonschema import Draft202012Validator
 
+from asvops.core.model import DRAG_NAMES
 from asvops.errors import InputError, ShapeError
 from asvops.recording import topics as T
 from asvops.recording.writer import encode
 
-# Foxglove's definitions (foxglove/schemas, jsonschema flavour): field → JSON type, for the fields every version
-# has; later versions add only optional fields.
-TIME = {"sec": "integer", "nsec": "integer"}
-FOXGLOVE = {
-    "foxglove.LocationFix": {
-        "required": {"timestamp": ("object", TIME), "frame_id": "string", "latitude": "number",
-                     "longitude": "number", "altitude": "number", "position_covariance": ("array", "number", 9),
-                     "position_covariance_type": ("enum", [0, 1, 2, 3])},
-        "optional": {"color", "heading", "velocity", "metadata"},
-    },
-    "foxglove.Log": {
-        "required": {"timestamp": ("object", TIME), "level": ("enum", [0, 1, 2, 3, 4, 5]), "message": "string",
-                     "name": "string", "file": "string", "line": "integer"},
-        "optional": {"message_id", "lineage"},
-    },
-    "foxglove.FrameTransform": {
-        "required": {"timestamp": ("object", TIME), "parent_frame_id": "string", "child_frame_id": "string",
-                     "translation": ("object", {"x": "number", "y": "number", "z": "number"}),
-                     "rotation": ("object", {"x": "number", "y": "number", "z": "number", "w": "number"})},
-        "optional": set(),
-    },
-}
+OFFICIAL = Path(__file__).resolve().parents[1] / "data" / "foxglove-schemas"  # copies of foxglove's own (MIT)
+FOXGLOVE = sorted(n for n in T.SCHEMAS if n.startswith("foxglove."))
 
 
-def _check_field(schema: dict, spec: object, where: str) -> None:
-    if isinstance(spec, str):
-        assert schema.get("type") == spec, where
-    elif spec[0] == "object":
-        assert schema["type"] == "object", where
-        assert set(schema["properties"]) == set(spec[1]), where
-        for k, v in spec[1].items():
-            _check_field(schema["properties"][k], v, f"{where}.{k}")
-    elif spec[0] == "array":
-        assert schema["type"] == "array" and schema["items"]["type"] == spec[1], where
-        assert schema["minItems"] == schema["maxItems"] == spec[2], where
-    elif spec[0] == "enum":
-        assert [o["const"] for o in schema["oneOf"]] == spec[1], where
+def official(name: str) -> dict:
+    return json.loads((OFFICIAL / f"{name.removeprefix('foxglove.')}.json").read_text())
 
 
-@pytest.mark.parametrize("name", sorted(FOXGLOVE))
+def _same_shape(ours: dict, theirs: dict, where: str) -> None:
+    """Same JSON shape, field for field (descriptions aside): type, items, bounds, enumerations, nesting."""
+    for key in ("type", "title", "minItems", "maxItems", "minimum", "maximum", "contentEncoding"):
+        assert ours.get(key) == theirs.get(key), (where, key, ours.get(key), theirs.get(key))
+    if "oneOf" in theirs or "oneOf" in ours:
+        assert [(o["const"], o["title"]) for o in ours["oneOf"]] == [(o["const"], o["title"]) for o in
+                                                                    theirs["oneOf"]], where
+    if "items" in theirs or "items" in ours:
+        _same_shape(ours["items"], theirs["items"], f"{where}[]")
+    if "properties" in theirs or "properties" in ours:
+        assert set(ours["properties"]) <= set(theirs["properties"]), where
+        assert set(ours.get("required", [])) == set(theirs.get("required", [])), where
+        for k, sub in ours["properties"].items():
+            _same_shape(sub, theirs["properties"][k], f"{where}.{k}")
+
+
+def test_foxglove_schemas_are_the_official_ones():
+    assert FOXGLOVE == ["foxglove.FrameTransform", "foxglove.LocationFix", "foxglove.Log"]
+    assert {f"foxglove.{f.stem}" for f in OFFICIAL.glob("*.json")} == set(FOXGLOVE)
+
+
+@pytest.mark.parametrize("name", FOXGLOVE)
 def test_foxglove_schemas_have_foxgloves_fields_and_types(name):
-    schema = T.SCHEMAS[name]
-    want = FOXGLOVE[name]
-    assert schema["title"] == name and schema["type"] == "object"
-    props = schema["properties"]
-    assert set(want["required"]) <= set(props)
-    assert set(props) - set(want["required"]) <= want["optional"]
-    assert set(schema["required"]) == set(want["required"])
-    for field, spec in want["required"].items():
-        _check_field(props[field], spec, f"{name}.{field}")
+    """Every field asvops declares is Foxglove's, with Foxglove's type (later versions add optional fields
+    only), and asvops requires exactly what Foxglove requires."""
+    ours, theirs = T.SCHEMAS[name], official(name)
+    assert ours["title"] == theirs["title"] == name
+    _same_shape({k: v for k, v in ours.items() if k != "$schema"}, theirs, name)
+    assert set(theirs["required"]) <= set(ours["properties"])
 
 
-def test_location_fix_optional_color_is_foxgloves():
-    color = T.SCHEMAS["foxglove.LocationFix"]["properties"]["color"]
-    assert color["type"] == "object" and set(color["properties"]) == {"r", "g", "b", "a"}
-    assert all(p["type"] == "number" for p in color["properties"].values())
+@pytest.mark.parametrize("name", FOXGLOVE)
+def test_foxglove_messages_validate_against_the_official_schemas(name):
+    Draft202012Validator(official(name)).validate(json.loads(encode(examples()[name])[0]))
 
 
 @pytest.mark.parametrize("name", sorted(T.SCHEMAS))
@@ -116,7 +104,7 @@ def examples(t_ns: int = 1_700_000_000_123_456_789, t: float = 12.5) -> dict[str
                                                  0.2, 0.05),
         "asvops.Reference": T.reference(t, [1, 2, 0], [0.1, 0, 0], [0, 0, 0], "coast", 2),
         "asvops.Tracking": T.tracking(t, [0.1, 0.2, 0.01], [0, 0, 0], [0.1, 0.2, 0.01], [10, 0, 1],
-                                      np.linspace(0, 1, 10), True, None),
+                                      np.linspace(0, 1, 10), True, None, p=[1.1, 2.2, 3.1], p_d=[1.0, 2.0, -3.1]),
         "asvops.Allocation": T.allocation(t, np.arange(6.0), [10, 0, 1], 0.0, [False] * 5 + [True], 4, "optimal",
                                           3.1e-6),
         "asvops.MotorCommand": T.motor_command(t, np.arange(6.0), [0, 10, 20, 30, 40, 127], "roboteq", 17,
@@ -205,6 +193,13 @@ def _bits(x: float) -> bytes:
 any_float = st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True)
 
 
+def strict_json(data: bytes):
+    """RFC 8259 JSON as JavaScript's JSON.parse (Foxglove's reader) takes it: no NaN/Infinity tokens."""
+    def refuse(token):
+        raise ValueError(f"{token} is not JSON")
+    return json.loads(data, parse_constant=refuse)
+
+
 @given(t=any_float, fixes=st.lists(st.tuples(any_float, any_float, any_float, st.integers(0, 9),
                                              st.none() | st.integers(0, 40), st.none() | any_float), max_size=4),
        headings=st.lists(st.tuples(any_float, any_float), max_size=4))
@@ -212,9 +207,9 @@ def test_step_inputs_round_trip_bit_for_bit(t, fixes, headings):
     msg = T.step_inputs(t, fixes, headings)
     wire = encode(msg)
     assert wire[1] is False  # nothing was replaced by null
-    assert b"NaN," not in wire[0].replace(b'"NaN"', b"")
-    back = json.loads(wire[0])
+    back = strict_json(wire[0])
     Draft202012Validator(T.SCHEMAS[T.STEP_INPUTS]).validate(back)
+    assert T.step_inputs_time(back) is not None
     t2, fixes2, headings2 = T.decode_step_inputs(back)
 
     def same(a, b):
@@ -241,8 +236,96 @@ def test_step_inputs_from_objects_with_attributes():
 
     msg = T.step_inputs(2.0, [Fix()], [Hdg()])
     assert T.decode_step_inputs(msg) == (2.0, [(1.0, 2.0, 3.0, 4, None, 0.5)], [(1.5, -0.25)])
-    with pytest.raises(InputError):
-        T.decode_step_inputs({"t": "soon", "fixes": [], "headings": []})
+    for bad in ({"t": "soon", "fixes": [], "headings": []}, {"fixes": [], "headings": []},
+                {"t": 1.0, "nonfinite": {"t": "NaN"}, "fixes": [], "headings": []},
+                {"t": 1.0, "fixes": [{"t": 1.0, "north": 2.0, "quality": 1}], "headings": []},
+                {"t": 1.0, "fixes": [], "headings": [{"t": 1.0, "nonfinite": {"psi": "nan"}}]},
+                {"t": 1.0, "fixes": [], "headings": [{"t": True, "psi": 0.0}]},
+                {"t": 1.0, "fixes": [7], "headings": []}):
+        with pytest.raises(InputError, match="asvops.StepInputs"):
+            T.decode_step_inputs(bad)
+
+
+def test_step_inputs_layout_named_fields_and_nonfinite_text():
+    """Fixes and headings are objects with named fields; a non-finite float is left out of its field and given
+    as text in ``nonfinite``; None satellites/HDOP are left out; finite floats are plain JSON numbers."""
+    msg = T.step_inputs(math.nan, [(1.0, -0.0, math.inf, 2, None, None), (1.5, 2.0, 3.0, 1, 9, -math.inf)],
+                        [(1.25, 0.5)], hold="overrun", manual=[1.0, 0.0, -2.0])
+    assert msg == {"nonfinite": {"t": "NaN"},
+                   "fixes": [{"t": 1.0, "north": -0.0, "quality": 2, "nonfinite": {"east": "Infinity"}},
+                             {"t": 1.5, "north": 2.0, "east": 3.0, "quality": 1, "satellites": 9,
+                              "nonfinite": {"hdop": "-Infinity"}}],
+                   "headings": [{"t": 1.25, "psi": 0.5}], "hold": "overrun", "manual": [1.0, 0.0, -2.0]}
+    data, replaced = encode(msg)
+    assert not replaced
+    t, fixes, headings = T.decode_step_inputs(strict_json(data))  # strict JSON: the texts are strings
+    assert math.isnan(t) and T.step_inputs_time(msg) != T.step_inputs_time(msg)  # NaN
+    assert fixes[0][:4] == (1.0, -0.0, math.inf, 2) and math.copysign(1.0, fixes[0][1]) == -1.0
+    assert fixes[0][4:] == (None, None) and fixes[1] == (1.5, 2.0, 3.0, 1, 9, -math.inf)
+    assert headings == [(1.25, 0.5)]
+    assert "hold" not in T.step_inputs(1.0) and T.step_inputs_time({"fixes": []}) is None
+
+
+def test_step_inputs_of_older_recordings_still_decode():
+    """Before the portable schemas, fixes and headings were lists and non-finite floats strings in place."""
+    old = {"t": "Infinity", "fixes": [[1.0, "NaN", 3.0, 1, None, None], [2.0, 4.0, 5.0, 2, 8, 0.9]],
+           "headings": [[1.5, "-Infinity"]], "hold": None}
+    t, fixes, headings = T.decode_step_inputs(old)
+    assert t == math.inf and math.isnan(fixes[0][1]) and fixes[0][3:] == (1, None, None)
+    assert fixes[1] == (2.0, 4.0, 5.0, 2, 8, 0.9) and headings == [(1.5, -math.inf)]
+    assert T.step_inputs_time(old) == math.inf and T.step_inputs_time({"t": 2.5}) == 2.5
+
+
+def test_what_is_not_known_is_left_out_never_null():
+    fix = T.gps_fix(1.0, 38.9, math.nan, None, quality=0, satellites=None, hdop=math.inf)
+    assert fix == {"t_arrival": 1.0, "latitude": 38.9, "quality": 0}
+    est = T.state_estimate(1.0, [1.0, math.nan, 0.0], [0.0, 0.0, 0.0], None, math.inf, 0.5)
+    assert est == {"t": 1.0, "nu": [0.0, 0.0, 0.0], "heading_age": 0.5}  # a numeric array is whole or absent
+    timing = T.loop_timing(3, 1.0, math.nan, 1e-3, math.nan, False)
+    assert timing == {"tick": 3, "t_tick": 1.0, "step_s": 1e-3, "overrun": False}
+    assert T.run_summary(None, "stopped", None) == {"reason": "stopped", "counts": {}}
+    plan = T.plan(1.0, [0, 0, 0], "feasible", math.nan, 2.0, "true", 0.0, 10.0, time_limit_s=math.inf)
+    assert "origin_lat" not in plan and "time_limit_s" not in plan and plan["origin_lon"] == 2.0
+    assert T.without_nulls({"a": None, "b": {"c": math.nan, "d": 1}, "e": [None, {"f": None}]}) == \
+        {"b": {"d": 1}, "e": [None, {}]}
+    for name, msg in examples().items():
+        for bad in (None, math.nan, math.inf):
+            assert bad not in _leaves(msg), name
+
+
+def _leaves(value):
+    if isinstance(value, dict):
+        return [x for v in value.values() for x in _leaves(v)]
+    if isinstance(value, list):
+        return [x for v in value for x in _leaves(v)]
+    return [value]
+
+
+def test_plot_ready_fields_by_name():
+    trk = T.tracking(1.0, [0.1, 0.2, 0.3], [0, 0, 0], [0, 0, 0], [10.0, -2.0, 0.5], np.arange(10.0), False,
+                     "heading is old", p=[5.0, 1.0, math.radians(179.0)], p_d=[4.0, 1.5, math.radians(-179.0)])
+    assert trk["error"] == {"north_m": 1.0, "east_m": -0.5, "heading_deg": pytest.approx(-2.0)}
+    assert trk["force"] == {"surge_N": 10.0, "sway_N": -2.0, "yaw_Nm": 0.5}
+    assert list(trk["drag"]) == list(DRAG_NAMES) and list(trk["drag"].values()) == list(np.arange(10.0))
+    assert trk["hold"] == "heading is old" and "error" not in T.tracking(1, *[[0] * 3] * 4, [0] * 10, False, None)
+    d_hat = np.arange(10.0)
+    d_hat[3] = math.nan
+    partial = T.tracking(1, *[[0] * 3] * 4, d_hat, False, None)
+    assert "d_hat" not in partial and list(partial["drag"]) == [n for n in DRAG_NAMES if n != "N_v"]
+    alloc = T.allocation(1.0, [1.0, 2.0, 3.0], [1, 2, 3], 0.0, [False, True, True], 3, "optimal", 1e-5)
+    assert alloc["thrusters"] == [{"thrust_N": 1.0, "saturated": False}, {"thrust_N": 2.0, "saturated": True},
+                                  {"thrust_N": 3.0, "saturated": True}]
+    assert alloc["saturated_count"] == 2 and alloc["achieved_force"] == {"surge_N": 1, "sway_N": 2, "yaw_Nm": 3}
+    cmd = T.motor_command(1.0, [0.5, -0.5], [12, -12], "rabbit", 4, ["rabbit:1", "rabbit:2"])
+    assert cmd["thrusters"] == [{"thrust_N": 0.5, "command": 12, "output": "rabbit:1"},
+                                {"thrust_N": -0.5, "command": -12, "output": "rabbit:2"}]
+    with pytest.raises(ShapeError, match="outputs"):
+        T.motor_command(1.0, [0.5, -0.5], [12, -12], "rabbit", 4, ["rabbit:1"])
+    # units are in the names and the descriptions
+    props = T.SCHEMAS[T.TRACKING]["properties"]
+    assert "m" in props["error"]["properties"]["north_m"]["description"]
+    assert "N·s/m" in props["drag"]["properties"]["X_u"]["description"]
+    assert "N·m" in props["force"]["properties"]["yaw_Nm"]["description"]
 
 
 @given(st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True, allow_infinity=True))

@@ -145,7 +145,11 @@ def test_unknown_topics_bad_times_and_non_finite_values(tmp_path, caplog):
     est = msgs[0][2]
     assert est["heading_age"] is None and est["p"] == [1.0, None, 3.0] and est["nu"] == [0.5, 2, 0.0]
     assert est["position_age"] == 0.25
-    Draft202012Validator(T.SCHEMAS[T.STATE_ESTIMATE_SCHEMA]).validate(est)
+    # the last resort keeps the message as strict JSON, and is counted: the builders leave such numbers out
+    # instead (the schemas have no null), so a valid recording never needs it
+    assert not Draft202012Validator(T.SCHEMAS[T.STATE_ESTIMATE_SCHEMA]).is_valid(est)
+    assert r.summary_message["recorder"]["nonfinite_replaced"] == 1
+    assert "error" not in r.summary_message["recorder"] and "exit_code" not in r.summary_message
     assert msgs[1][2]["level"] == 4
     assert "unknown topic '/not/a/topic'" in caplog.text
 
