@@ -8,19 +8,22 @@ Every error names the file, the key path, the value and what was expected.
 from __future__ import annotations
 
 import math
+import os
 import urllib.parse
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from asvops import catalog
 from asvops._toml_schema import Table, load_toml
 from asvops.core.model import DRAG_NAMES, RigidBody
 from asvops.core.thrusters import positively_spans, tau_bar_net, thrust_matrix
 from asvops.errors import ConfigError, InputError
 from asvops.geo import geodesic_distance_m
 
-PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
+#: The shipped profiles (package data); names are looked up in the user's folder first (:mod:`asvops.catalog`).
+PROFILES_DIR = catalog.shipped_folder()
 
 
 def _frozen(values: tuple[float, ...] | list[float] | np.ndarray) -> np.ndarray:
@@ -423,18 +426,31 @@ def _exists(p: Path) -> bool:
         return False
 
 
-def _shipped_or_path(path_or_name: str | Path, folder: Path) -> Path:
-    """A path as given, or the name of a shipped file in ``folder`` (``usna-sim`` → ``folder/usna-sim.toml``)."""
+def _named_or_path(path_or_name: str | Path, kind: str) -> Path:
+    """A path as given, or a name (``usna-sim``: no folder, no extension) looked up in the user's profiles folder,
+    then in the shipped ones (:func:`asvops.catalog.find`). A file of that exact name in the current folder is
+    taken as given. A name found nowhere is refused with the closest names and the list of what there is."""
     p = Path(path_or_name)
-    if _exists(p) or p.suffix or "/" in str(path_or_name):
+    name = os.fspath(path_or_name)
+    if not catalog.is_name(name):
         return p
-    shipped = folder / f"{path_or_name}.toml"
-    return shipped if _exists(shipped) else p
+    try:
+        here = p.is_file()
+    except (OSError, ValueError):
+        here = False
+    if here:
+        return p
+    found = catalog.find(kind, name)
+    if found is not None:
+        return found
+    if _exists(p):  # a folder of that name: load_toml says what is wrong with it
+        return p
+    raise ConfigError(None, None, catalog.unknown(kind, name))
 
 
 def load_profile(path_or_name: str | Path) -> Profile:
-    """Load and validate a profile file (or a shipped profile by name)."""
-    path = _shipped_or_path(path_or_name, PROFILES_DIR)
+    """Load and validate a profile file, or a profile by name (the user's folder, then the shipped ones)."""
+    path = _named_or_path(path_or_name, "profile")
     return parse_profile(load_toml(path), str(path))
 
 
@@ -443,6 +459,7 @@ def load_profile(path_or_name: str | Path) -> Profile:
 # Missions
 # ---------------------------------------------------------------------------------------------------------
 
+#: The shipped missions (package data).
 MISSIONS_DIR = PROFILES_DIR / "missions"
 _MAX_ORIGIN_DISTANCE_M = 100_000.0  # a local tangent plane is no place for a waypoint farther than this
 
@@ -609,18 +626,23 @@ def _read_waypoint(t: Table) -> Waypoint:
 
 
 def _resolve_profile_ref(ref: str, mission_file: Path, table: Table) -> Path:
-    """A mission's ``profile``: a shipped profile name, or a path relative to the mission file."""
-    if "/" not in ref and "\\" not in ref and not ref.endswith(".toml"):
-        shipped = PROFILES_DIR / f"{ref}.toml"
-        if _exists(shipped):
-            return shipped
-    expected = "expected a shipped profile name or a profile file relative to the mission file"
+    """A mission's ``profile``: a profile name (the user's folder, then the shipped ones), or a path relative to
+    the mission file."""
+    named = catalog.is_name(ref)
+    if named:
+        found = catalog.find("profile", ref)
+        if found is not None:
+            return found
+    expected = "expected a profile name or a profile file relative to the mission file"
     try:
         path = (mission_file.parent / ref).resolve()
         is_file = path.is_file()
     except (OSError, ValueError) as exc:  # a NUL in the name, a name too long, a symlink loop
         raise table.error("profile", f"got {ref!r}, which is not a usable path ({exc}); {expected}") from None
     if not is_file:
+        if named:
+            raise table.error("profile", f"got {ref!r}: no profile of that name, and no file at {path}; "
+                              f"{catalog.suggest('profile', ref)}")
         raise table.error("profile", f"got {ref!r}; {expected} (no file at {path})")
     try:
         itself = path == mission_file.resolve()
@@ -734,8 +756,9 @@ def parse_mission(data: dict, source: str) -> Mission:
 
 
 def load_mission(path_or_name: str | Path) -> Mission:
-    """Load and validate a mission file (or a shipped mission by name), and the profile it names."""
-    path = _shipped_or_path(path_or_name, MISSIONS_DIR)
+    """Load and validate a mission file (or a mission by name: the user's folder, then the shipped ones), and the
+    profile it names."""
+    path = _named_or_path(path_or_name, "mission")
     mission = parse_mission(load_toml(path), str(path))
     mission.profile()  # validate the named profile now, so a bad one is reported before anything starts
     return mission

@@ -10,7 +10,6 @@ import threading
 from collections.abc import Callable
 from typing import NoReturn
 
-import numpy as np
 from rich.console import Console
 from rich.markup import escape
 
@@ -36,6 +35,8 @@ def fail(message: str, code: int = 2) -> NoReturn:
 
 
 def _jsonable(value: object) -> object:
+    import numpy as np  # here: the console is imported by every command, numpy is not needed by all
+
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, (np.floating, np.integer, np.bool_)):

@@ -482,9 +482,7 @@ def _set_key(text: str, table: str, key: str, value: str) -> str:
 def load_section(opts: BenchOptions) -> SectionResult:
     """Issue-size load: a 30-minute open-water mission at --speed 20 with the mock's GPS noise, and a 50 Hz
     loop with 10 Hz GPS and a 20 Hz compass for 10 minutes in real time (about 12 min of wall time in all)."""
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[2] / "profiles"
+    from asvops.profiles import PROFILES_DIR as root  # the shipped profiles, package data
     ow = (root / "usna-openwater.toml").read_text()
     mc = (root / "missions" / "mill-creek.toml").read_text().replace('profile = "usna-openwater"',
                                                                     'profile = "@PROFILE@"')
@@ -559,6 +557,54 @@ def lockstep_section(opts: BenchOptions) -> SectionResult:
     return result
 
 
+# --------------------------------------------------------------------------------------------------------
+# startup: how long the command takes to start, against the interpreter itself
+
+_STARTUP_RUNS = 7
+_STARTUP_LIMIT_S = 0.3
+
+
+def startup_section(opts: BenchOptions) -> SectionResult:
+    """Wall time of ``asvops --help``, ``asvops --version`` and ``asvops devices monitor`` (on a port that is not
+    there: the whole start-up up to opening it) against ``python -c pass``, interleaved in the same run so that a
+    busy machine slows them alike; the median of a few runs of each."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    missing = os.path.join(tempfile.gettempdir(), "asvops-bench-no-such-port")
+    python = [sys.executable]
+    cases = [("python -c pass", [*python, "-c", "pass"]),
+             ("import asvops.cli", [*python, "-c", "import asvops.cli"]),
+             ("asvops --help", [*python, "-m", "asvops", "--help"]),
+             ("asvops --version", [*python, "-m", "asvops", "--version"]),
+             ("asvops devices monitor", [*python, "-m", "asvops", "devices", "monitor", missing, "--kind", "gps",
+                                         "--duration", "1"])]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("_ASVOPS_")}
+    times: list[list[float]] = [[] for _ in cases]
+    for _ in range(_STARTUP_RUNS):
+        for k, (_, cmd) in enumerate(cases):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                           env=env, timeout=60)
+            times[k].append(time.perf_counter() - t0)
+    base = float(np.median(times[0]))
+    result = SectionResult(columns=[("command", "command"), ("median_ms", "median ms"), ("min_ms", "min ms"),
+                                    ("over_python_ms", "− python ms"), ("ratio", "× python")])
+    for (label, _), ts in zip(cases, times):
+        med = float(np.median(ts))
+        result.rows.append({"command": label, "median_ms": med * 1e3, "min_ms": min(ts) * 1e3,
+                            "over_python_ms": (med - base) * 1e3, "ratio": med / base})
+    for row in result.rows:
+        if row["command"] in ("asvops --help", "asvops devices monitor"):
+            result.checks.append(_check(f"{row['command']} median s", row["median_ms"] / 1e3, _STARTUP_LIMIT_S))
+    result.notes.append(f"median and fastest of {_STARTUP_RUNS} runs each, interleaved; through {sys.executable} "
+                        "-m asvops, as the console script runs it. − python: the median over python -c pass's, "
+                        "what asvops itself adds.")
+    return result
+
+
 SECTIONS: list[Section] = [
     Section("allocation", "Thrust allocation: one solve (24)-(25), warm-started where the method can",
             allocation_section),
@@ -570,6 +616,7 @@ SECTIONS: list[Section] = [
     Section("replay", "replay log --rerun of a long 10 Hz recording", replay_section),
     Section("lockstep", "Lockstep mock missions at --speed max: wall time against mission time", lockstep_section),
     Section("load", "Load: long missions on the mock, memory and timing", load_section, default=False),
+    Section("startup", "Start-up: the command against the bare interpreter", startup_section),
 ]
 
 
@@ -591,7 +638,11 @@ def bench(
     samples: int = typer.Option(500, "--samples", min=1, help="Demands per sequence."),
     repeats: int = typer.Option(2, "--repeats", min=1, help="Passes over each sequence (warm starts reset)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the random configurations and demands."),
-    section: list[str] = typer.Option(None, "--section", help="Run only these sections (repeatable)."),
+    section: list[str] = typer.Option(None, "--section", metavar="NAME",
+                                      autocompletion=lambda: [s.name for s in SECTIONS],
+                                      help="Run only these sections (repeatable): "
+                                      f"{', '.join(s.name for s in SECTIONS)}. Without it: all but "
+                                      f"{', '.join(s.name for s in SECTIONS if not s.default)}."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
 ) -> None:
     """Time the in-loop numerics against reference solvers, side by side in one run."""

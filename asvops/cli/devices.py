@@ -4,7 +4,8 @@
 ``monitor URL --kind gps|compass|roboteq|rabbit`` is a field tool like gpsmon: on a terminal a live view (rate,
 fix quality, satellites, HDOP, position, heading, rejections by reason, the last raw sentences); piped, one
 plain line per message; with ``--json`` one JSON object per decoded message on stdout and one per rejection on
-stderr. For an AX3500 it polls ``?v``/``?a``/``?e``; for the hub it shows what the hub sends (``$PASVS`` status,
+stderr. A GPS's message is one epoch: its GGA, RMC, VTG and GST (same UTC time) merged into one fix, dated once
+any of them gave the date (:class:`_Epochs`). For an AX3500 it polls ``?v``/``?a``/``?e``; for the hub it shows what the hub sends (``$PASVS`` status,
 ``$PASVA`` acknowledgements) and never commands a motor.
 
 ``check --profile P`` opens every port of the profile (or of a mock's ``--ports-file``) at the profile's
@@ -24,24 +25,23 @@ import termios
 import threading
 import time
 from collections import Counter, deque
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import serial
 import typer
-from rich.live import Live
-from rich.table import Table
 
+from asvops.catalog import complete_profile
 from asvops.cli._console import fail, out, print_json, write_line
-from asvops.devices.compass import CompassDriver
-from asvops.devices.gps import GpsDriver
 from asvops.devices.nmea import Fix, Heading, NmeaReader, Reason
 from asvops.devices.port import Received, SerialSettings, open_port
-from asvops.devices.rabbit import Ack, HubReport, RabbitHub, parse_line
-from asvops.devices.roboteq import AX3500
 from asvops.errors import ConfigError, DeviceError
-from asvops.profiles import Profile, SerialPort, load_profile
+
+if TYPE_CHECKING:  # the rest is imported where it is used: monitor starts in a fraction of a second
+    from rich.table import Table
+
+    from asvops.profiles import Profile, SerialPort
 
 app = typer.Typer(help="Serial devices: watch one port, check a profile's ports.", no_args_is_help=True)
 
@@ -71,10 +71,25 @@ def _iso(value: object) -> str | None:
 
 
 def fix_record(fix: Fix) -> dict:
-    """A fix as the JSON monitor prints it."""
+    """A fix (one epoch, merged: see :class:`_Epochs`) as the JSON monitor prints it: ``speed`` in m/s, ``course``
+    in degrees true, ``altitude`` in metres, ``std_*`` (GST) in metres 1σ, ``sentences`` the types merged."""
     return {"type": "fix", "time": _iso(fix.time), "lat": fix.lat, "lon": fix.lon, "quality": fix.quality,
-            "sats": fix.satellites, "hdop": fix.hdop, "speed": fix.speed, "course": fix.course,
-            "sentence": fix.sentence, "repeat": fix.repeat}
+            "sats": fix.satellites, "hdop": fix.hdop, "altitude": fix.altitude, "speed": fix.speed,
+            "course": fix.course, "std_lat": fix.std_lat, "std_lon": fix.std_lon, "std_alt": fix.std_alt,
+            "sentences": list(fix.sources or (fix.sentence,))}
+
+
+def fix_line(fix: Fix) -> str:
+    """A fix as the plain monitor prints it, units on every number."""
+    pos = f"{fix.lat:.8f}, {fix.lon:.8f}" if fix.has_fix else "no position"
+    parts = [f"fix {_iso(fix.time)} {pos} quality={fix.quality} sats={fix.satellites} hdop={fix.hdop}"]
+    if fix.speed is not None:
+        parts.append(f"speed={fix.speed:.2f} m/s")
+    if fix.course is not None:
+        parts.append(f"course={fix.course:.1f}°")
+    if fix.std_lat is not None and fix.std_lon is not None:
+        parts.append(f"σ={fix.std_lat:.2f}/{fix.std_lon:.2f} m")
+    return " ".join(parts) + f" ({'+'.join(fix.sources or (fix.sentence,))})"
 
 
 def heading_record(h: Heading) -> dict:
@@ -107,6 +122,8 @@ class _Stats:
 
 
 def _render(stats: _Stats) -> Table:
+    from rich.table import Table
+
     table = Table(title=f"{stats.kind} on {stats.url}", show_header=False, min_width=60)
     table.add_column("what", style="bold")
     table.add_column("value")
@@ -132,6 +149,8 @@ class _Output:
         self.count = count
         self.live: Live | None = None
         if not as_json and sys.stdout.isatty():
+            from rich.live import Live
+
             self.live = Live(_render(stats), console=out, refresh_per_second=4, transient=False)
 
     def __enter__(self) -> _Output:
@@ -173,7 +192,52 @@ class _Output:
             self.live.update(_render(self.stats))
 
 
+class _Epochs:
+    """One printed fix per GPS epoch. A receiver sends several sentences per epoch (GGA, RMC, VTG, GST with the
+    same UTC time, VTG with none); the decoder merges them and yields a refined Fix (``repeat=True``) for each
+    one after the first. The monitor holds the epoch's latest Fix and prints it once, when the epoch is over:
+    the next epoch starts, the line has been quiet for ``quiet_s`` (0.5 s: longer than the gaps inside an
+    epoch's burst of sentences, shorter than the time between epochs of a 1 Hz receiver), or the monitor stops.
+    So speed and course (RMC, VTG) and the GST errors refine the epoch's line instead of repeating its position
+    as new fixes, and the epoch's time carries the date as soon as any sentence of it (an RMC after the GGA)
+    told one. A refinement arriving after its epoch was printed (a receiver pausing mid-epoch for longer than
+    ``quiet_s``) is printed as a line of its own."""
+
+    def __init__(self, output: _Output, quiet_s: float = 0.5, clock=time.monotonic) -> None:
+        self.output = output
+        self.quiet_s = quiet_s
+        self.clock = clock
+        self.pending: Fix | None = None
+        self.last = 0.0
+
+    def add(self, fix: Fix) -> None:
+        if not fix.repeat:
+            self.flush()
+        self.pending = fix
+        self.last = self.clock()
+
+    def quiet(self) -> None:
+        """The line said nothing for a while: print the epoch once it has been quiet for ``quiet_s``."""
+        if self.pending is not None and self.clock() - self.last >= self.quiet_s:
+            self.flush()
+
+    def flush(self) -> None:
+        fix, self.pending = self.pending, None
+        if fix is not None:
+            self.output.message(fix_record(fix), fix_line(fix))
+
+
 def _monitor_nmea(port: serial.SerialBase, kind: str, output: _Output, deadline: float) -> None:
+    epochs = _Epochs(output)
+    try:
+        _read_nmea(port, kind, output, deadline, epochs)
+    except KeyboardInterrupt:
+        epochs.flush()
+        raise
+    epochs.flush()
+
+
+def _read_nmea(port: serial.SerialBase, kind: str, output: _Output, deadline: float, epochs: _Epochs) -> None:
     reader = NmeaReader(prompts=b">" if kind == "compass" else b"")
     stats = output.stats
     while not output.done and time.monotonic() < deadline:
@@ -182,6 +246,7 @@ def _monitor_nmea(port: serial.SerialBase, kind: str, output: _Output, deadline:
         except (serial.SerialException, OSError) as e:
             raise DeviceError(f"{stats.url}: port lost: {e}") from None
         if not data:
+            epochs.quiet()  # a quiet line: the epoch may be complete
             output.refresh()
             continue
         f0 = {r: reader.framer.counts[r] for r in _REJECT_REASONS}
@@ -205,13 +270,12 @@ def _monitor_nmea(port: serial.SerialBase, kind: str, output: _Output, deadline:
                     "time": _iso(msg.time), "fix quality": f"{msg.quality} ({_QUALITY.get(msg.quality, '?')})",
                     "satellites": msg.satellites, "HDOP": msg.hdop, "position": pos,
                     "speed": None if msg.speed is None else f"{msg.speed:.2f} m/s",
-                    "course": None if msg.course is None else f"{msg.course:.1f}°"})
-                line = (f"fix {_iso(msg.time)} {pos} quality={msg.quality} sats={msg.satellites} "
-                        f"hdop={msg.hdop} ({msg.sentence}{', repeat' if msg.repeat else ''})")
-                output.message(fix_record(msg), line, new=not msg.repeat)
+                    "course": None if msg.course is None else f"{msg.course:.1f}°",
+                    "sentences": "+".join(msg.sources)})
+                epochs.add(msg)
             elif isinstance(msg, Heading):
                 stats.last.update({"heading": f"{msg.degrees:.1f}° {msg.reference} ({msg.sentence})"})
-                output.message(heading_record(msg), f"heading {msg.degrees:.1f} {msg.reference} ({msg.sentence})")
+                output.message(heading_record(msg), f"heading {msg.degrees:.1f}° {msg.reference} ({msg.sentence})")
             if output.done:
                 break
         if reader.prompts:
@@ -221,6 +285,8 @@ def _monitor_nmea(port: serial.SerialBase, kind: str, output: _Output, deadline:
 
 def _monitor_roboteq(url: str, settings: SerialSettings, output: _Output, deadline: float,
                      interval: float) -> None:
+    from asvops.devices.roboteq import AX3500
+
     ctl = AX3500(url, baudrate=settings.baudrate, bytesize=settings.bytesize, parity=settings.parity,
                  stopbits=settings.stopbits, reply_timeout=0.1)
     try:
@@ -249,6 +315,8 @@ def _monitor_roboteq(url: str, settings: SerialSettings, output: _Output, deadli
 
 
 def _monitor_rabbit(port: serial.SerialBase, output: _Output, deadline: float) -> None:
+    from asvops.devices.rabbit import Ack, HubReport, parse_line
+
     buf = bytearray()
     stats = output.stats
     while not output.done and time.monotonic() < deadline:
@@ -290,8 +358,8 @@ def _monitor_rabbit(port: serial.SerialBase, output: _Output, deadline: float) -
 
 @app.command("monitor")
 def monitor(
-    url: str = typer.Argument(..., help="The port: a device path, a pty, or a pyserial URL (socket://…)."),
-    kind: str = typer.Option(..., "--kind", help="gps, compass, roboteq or rabbit."),
+    url: str = typer.Argument(..., metavar="PORT", help="The port: a device path, a pty, or a pyserial URL (socket://…)."),
+    kind: str = typer.Option(..., "--kind", metavar="|".join(KINDS), autocompletion=lambda: list(KINDS), help="gps, compass, roboteq or rabbit."),
     baud: int | None = typer.Option(None, "--baud", help="Baud rate (default: gps/compass 4800, roboteq 9600, "
                                                          "rabbit 115200)."),
     parity: str | None = typer.Option(None, "--parity", help="N, E or O (default: roboteq E, the others N)."),
@@ -365,6 +433,9 @@ def _not_found(device: str, url: str) -> DeviceReport:
 
 def _check_nmea(device: str, port: SerialPort, window: float, expected_rate: float, profile: Profile,
                 speed: float = 1.0) -> DeviceReport:
+    from asvops.devices.compass import CompassDriver
+    from asvops.devices.gps import GpsDriver
+
     url = port.url
     if _missing(url):
         return _not_found(device, url)
@@ -448,6 +519,8 @@ def _check_nmea(device: str, port: SerialPort, window: float, expected_rate: flo
 
 
 def _check_roboteq(device: str, port: SerialPort, channels: dict[str, bool]) -> DeviceReport:
+    from asvops.devices.roboteq import AX3500
+
     url = port.url
     if _missing(url):
         return _not_found(device, url)
@@ -481,6 +554,8 @@ def _check_roboteq(device: str, port: SerialPort, channels: dict[str, bool]) -> 
 
 
 def _check_rabbit(port: SerialPort, profile: Profile) -> DeviceReport:
+    from asvops.devices.rabbit import RabbitHub
+
     url = port.url
     if _missing(url):
         return _not_found("rabbit", url)
@@ -556,8 +631,10 @@ def _print_reports(reports: list[DeviceReport]) -> None:
 
 @app.command("check")
 def check(
-    profile: str = typer.Option(..., "--profile", help="The vessel profile whose ports to check."),
-    wiring: str | None = typer.Option(None, "--wiring", help="roboteq or rabbit (default: the profile's, or what "
+    profile: str = typer.Option(..., "--profile", autocompletion=complete_profile,
+                                help="The vessel profile whose ports to check."),
+    wiring: str | None = typer.Option(None, "--wiring", metavar="roboteq|rabbit",
+                                      autocompletion=lambda: ["roboteq", "rabbit"], help="roboteq or rabbit (default: the profile's, or what "
                                                              "the ports file has)."),
     ports_file: Path | None = typer.Option(None, "--ports-file", help="A mock's ports file: its paths replace "
                                                                       "the profile's URLs."),
@@ -565,6 +642,10 @@ def check(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Open every port of PROFILE and report per device whether (and how) it answers."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from asvops.profiles import SerialPort, load_profile
+
     if wiring not in (None, "roboteq", "rabbit"):
         raise typer.BadParameter(f"expected roboteq or rabbit, got {wiring!r}", param_hint="--wiring")
     if not 0.2 <= window <= 60:

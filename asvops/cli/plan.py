@@ -5,26 +5,30 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
 import typer
-from rich.table import Table
 
-from asvops import plots
+from asvops.catalog import complete_mission, complete_profile
 from asvops.cli._console import out, print_json
-from asvops.core.model import wrap_angle
-from asvops.profiles import load_mission, load_profile
-from asvops.runtime.config import plan_mission
 
 METHODS = ("paper", "feasible")
 
 
 def plan(
-    mission: str = typer.Argument(..., help="A mission file, or a shipped mission."),
-    profile: str | None = typer.Option(None, "--profile", help="Use this vessel profile instead of the mission's."),
+    mission: str = typer.Argument(..., metavar="MISSION", autocompletion=complete_mission,
+                                  help="A mission file, or a shipped mission."),
+    profile: str | None = typer.Option(None, "--profile", autocompletion=complete_profile, help="Use this vessel profile instead of the mission's."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the reference over time to this PNG."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Plan MISSION from its start pose with the paper's bound (30) and the feasible method (Remark 4.10)."""
+    import numpy as np  # here, not at the top: --help and completion start without numpy and the planner
+    from rich.table import Table
+
+    from asvops import plots
+    from asvops.core.model import wrap_angle
+    from asvops.profiles import load_mission, load_profile
+    from asvops.runtime.config import plan_mission
+
     m = load_mission(mission)
     prof = load_profile(profile) if profile else m.profile()
     start = np.array([m.start[0], m.start[1], math.radians(m.start[2])])

@@ -3,24 +3,27 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
-from rich import box
 from rich.markup import escape
-from rich.table import Table
 
-from asvops import plots
+from asvops.catalog import complete_profile
 from asvops.cli._console import out, print_json
-from asvops.capability import single_failure_report
-from asvops.core.thrusters import PURE_AXES, capability_polar, positively_spans, reach
-from asvops.profiles import Profile, load_profile
+
+if TYPE_CHECKING:  # numpy, scipy and the profile loader are imported where they are used: --help starts at once
+    from asvops.profiles import Profile
 
 app = typer.Typer(help="Vessel profiles: check geometry and capability.", no_args_is_help=True)
 
 
 def capability(profile: Profile) -> dict:
     """The numbers ``profile check`` reports, as plain data."""
+    import numpy as np
+
+    from asvops.capability import single_failure_report
+    from asvops.core.thrusters import PURE_AXES, positively_spans, reach
+
     B, tau_max = profile.B, profile.tau_max
     return {
         "profile": profile.name,
@@ -42,6 +45,9 @@ _FAILURE_COLUMNS = (("surge_forward_N", "fwd"), ("surge_aft_N", "aft"), ("sway_s
 
 
 def _print_single_failures(report: dict) -> None:
+    from rich import box
+    from rich.table import Table
+
     sf = report["single_failure"]
     table = Table(title="Single failures: what is left", box=box.SIMPLE_HEAVY, pad_edge=False, collapse_padding=True,
                   caption="τ̄_net (26), N; largest pure surge fwd/aft, sway stbd/port (N), yaw cw/acw (N·m)")
@@ -70,12 +76,18 @@ def _print_single_failures(report: dict) -> None:
 
 @app.command("check")
 def check(
-    profile: str = typer.Argument(..., help="A profile file, or the name of a shipped one (usna-sim, usna-tank, usna-openwater)."),
+    profile: str = typer.Argument(..., metavar="PROFILE", autocompletion=complete_profile, help="A profile file, or the name of a shipped one (usna-sim, usna-tank, usna-openwater)."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the capability polar to this PNG file."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
 ) -> None:
     """Validate PROFILE and print B, the positive-span verdict, τ̄_net, the largest pure forces and what is left
     after each single thruster or motor-controller failure."""
+    from rich.table import Table
+
+    from asvops import plots
+    from asvops.core.thrusters import capability_polar
+    from asvops.profiles import load_profile
+
     prof = load_profile(profile)
     report = capability(prof)
     if plot is not None:

@@ -17,13 +17,11 @@ from pathlib import Path
 from typing import Iterator
 
 import typer
-from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
 from rich.markup import escape
-from rich.table import Table
 
+from asvops.catalog import complete_profile
 from asvops.cli._console import err, out, print_json
 from asvops.errors import AsvopsError
-from asvops.recording import topics as T
 
 app = typer.Typer(help="Look into recorded runs: summaries, reruns through the step function, exports.",
                   no_args_is_help=True)
@@ -40,6 +38,8 @@ def _progress(label: str, enabled: bool) -> Iterator[Callable[[float, float], No
     if not enabled:
         yield lambda done, total: None
         return
+    from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
+
     bar = Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeRemainingColumn(),
                    console=err, transient=True)
     with bar:
@@ -75,6 +75,8 @@ def _pct(x: float | None) -> str:
 
 
 def _print_summary(s) -> None:
+    from rich.table import Table
+
     state = "complete" if s.complete else ("[yellow]TRUNCATED[/]" if s.truncated else "[yellow]DAMAGED[/]")
     out.print(f"[bold]{s.path}[/] ({s.file_bytes / 1e6:.2f} MB, {state})", soft_wrap=True)
     meta = s.metadata
@@ -167,6 +169,8 @@ def _print_summary(s) -> None:
 
 
 def _print_rerun(r, exact_expected: bool) -> None:
+    from rich.table import Table
+
     how = "with " + "; ".join(r.overrides) if r.overrides else "with the recorded profile and settings"
     out.print(f"\n[bold]rerun[/] {how}: {r.ticks} of {r.recorded_ticks} ticks; {r.ended}", soft_wrap=True)
     table = Table(show_edge=False)
@@ -206,6 +210,8 @@ def _print_rerun(r, exact_expected: bool) -> None:
 
 
 def _pty_streams(recording) -> dict[str, list[tuple[float, bytes]]]:
+    from asvops.recording import topics as T
+
     streams: dict[str, list[tuple[float, bytes]]] = {name: [] for name in PTY_TOPICS}
     by_topic = {topic: name for name, topic in PTY_TOPICS.items()}
     present = [t for t in PTY_TOPICS.values() if t in recording.topics()]
@@ -236,7 +242,7 @@ def log(
     as_json: bool = typer.Option(False, "--json", help="Print everything as one JSON object."),
     rerun: bool = typer.Option(False, "--rerun", help="Feed the recorded inputs through the step function again "
                                "and compare its commands with the recorded ones."),
-    profile: str | None = typer.Option(None, "--profile", help="Rerun with this vessel profile (a shipped name or "
+    profile: str | None = typer.Option(None, "--profile", autocompletion=complete_profile, help="Rerun with this vessel profile (a shipped name or "
                                        "a path) instead of the recorded one (implies --rerun)."),
     settings: list[str] = typer.Option([], "--set", metavar="KEY=VALUE", help="Rerun with a profile key changed, "
                                        "e.g. control.kp=[0.4,0.4,4] (repeatable; implies --rerun)."),
@@ -244,7 +250,8 @@ def log(
                                                    help="Rerun with these thrusters dead (numbers from 1, or "
                                                    "names): τ_max = 0 in the allocator and the re-plan (implies "
                                                    "--rerun)."),
-    allocator: str | None = typer.Option(None, "--allocator", help="Rerun with this allocation method: "
+    allocator: str | None = typer.Option(None, "--allocator", metavar="active_set|clarabel|bvls",
+                                         autocompletion=lambda: ["active_set", "clarabel", "bvls"], help="Rerun with this allocation method: "
                                          "active_set (the loop's), clarabel or bvls (implies --rerun)."),
     out_path: Path | None = typer.Option(None, "--out", help="Write the rerun to this new MCAP file (default with "
                                          "overrides: FILE.rerun.mcap next to the input)."),
@@ -255,6 +262,9 @@ def log(
     to_pty: bool = typer.Option(False, "--to-pty", help="Play the recorded GPS and compass bytes into ptys at "
                                 "their recorded times, until done or Ctrl-C."),
     speed: float = typer.Option(1.0, "--speed", help="With --to-pty: play this many times faster."),
+    layout: Path | None = typer.Option(None, "--layout", metavar="FILE.json", help="Write the Foxglove / "
+                                       "Lichtblick layout for asvops recordings (map, 3D, plots, events) to this "
+                                       "file (Layouts → Import from file)."),
 ) -> None:
     """Summarise the run recorded in FILE.mcap, or --rerun it through the step function (what if, with overrides)."""
     from asvops.recording.reader import open_recording
@@ -322,6 +332,17 @@ def log(
         outputs["plot"] = str(field_figures(recording, plot))
         if not as_json:
             out.print(f"figures written to {outputs['plot']}", soft_wrap=True)
+
+    if layout is not None:
+        from asvops.recording.visuals import foxglove_layout
+
+        try:
+            layout.write_bytes(foxglove_layout())
+        except OSError as exc:
+            raise AsvopsError(f"cannot write the layout to {layout}: {exc.strerror or exc}") from None
+        outputs["layout"] = str(layout)
+        if not as_json:
+            out.print(f"Foxglove layout written to {layout}", soft_wrap=True)
 
     player = None
     if to_pty:

@@ -12,15 +12,37 @@ import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
-from rich.live import Live
-from rich.table import Table
 
+from asvops.catalog import complete_mission, complete_profile
 from asvops.cli._console import Terminal, err, out, print_json, silence_broken_streams
 from asvops.errors import AsvopsError
-from asvops.profiles import load_mission, load_profile
-from asvops.runtime.loop import EXIT_SIGINT, EXIT_SIGTERM, MissionRun, Ports, RunConfig, RunSummary, Status
+
+if TYPE_CHECKING:
+    from rich.table import Table
+
+    from asvops.runtime.loop import EXIT_SIGINT, EXIT_SIGTERM, MissionRun, Ports, RunConfig, RunSummary, Status
+
+# The run loop (numba, scipy, mcap) is imported when a mission runs, not with this module, so that ``run --help``
+# and completing a mission name start at once. Its names still become globals of this module (tests replace
+# MissionRun here): _import_runtime() on first use, or as attributes from outside (PEP 562).
+_RUNTIME = ("EXIT_SIGINT", "EXIT_SIGTERM", "MissionRun", "Ports", "RunConfig", "RunSummary", "Status")
+
+
+def _import_runtime() -> None:
+    from asvops.runtime import loop
+
+    for name in _RUNTIME:
+        globals().setdefault(name, getattr(loop, name))
+
+
+def __getattr__(name: str):
+    if name in _RUNTIME:
+        _import_runtime()
+        return globals()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 app = typer.Typer(help="Run a mission on the vessel (or on the built-in mock vessel).", no_args_is_help=True)
 
@@ -118,66 +140,144 @@ class MockVessel:
         self.log.close()
 
 
+def _mission_time(s: Status) -> str:
+    return "pre-flight" if s.mission_t is None else f"t = {s.mission_t:7.1f} s"
+
+
+def _signed(x: float | None, fmt: str) -> str:
+    """A number, or a dash until there is one: a dashboard never shows NaN."""
+    return "—" if x is None or not math.isfinite(x) else format(x, fmt)
+
+
 def _dashboard(s: Status) -> Table:
-    t = Table(title=f"asvops run: {s.phase}   t = {s.t:7.1f} s", show_header=False, expand=False)
+    from rich.table import Table
+
+    from asvops.core.model import DRAG_NAMES
+
+    t = Table(title=f"asvops run: {s.phase}   {_mission_time(s)}", show_header=False, expand=False)
     t.add_column("", style="bold")
     t.add_column("")
+    if s.operator:
+        from asvops.runtime.operator import HELP
+
+        t.add_row("[bold cyan]JOYSTICK[/]", f"{s.operator}\n[dim]{HELP}[/]")
     if s.hold:
         t.add_row("[red]THRUST ZERO[/]", f"[red]{s.hold}[/]")
     if s.pose:
-        t.add_row("position", f"N {s.pose[0]:8.2f} m   E {s.pose[1]:8.2f} m   ψ {math.degrees(s.pose[2]):6.1f}°")
+        t.add_row("position", f"N {s.pose[0]:8.2f} m   E {s.pose[1]:8.2f} m   ψ {math.degrees(s.pose[2]) % 360:6.1f}°")
     if s.error:
-        t.add_row("error", f"N {s.error[0]:+7.2f} m   E {s.error[1]:+7.2f} m   ψ {math.degrees(s.error[2]):+6.1f}°")
+        t.add_row("error", f"N {_signed(s.error[0], '+7.2f')} m   E {_signed(s.error[1], '+7.2f')} m   "
+                  f"ψ {_signed(math.degrees(s.error[2]), '+6.1f')}°")
     if s.degraded:
         t.add_row("[yellow]DEGRADED[/]", f"[yellow]{s.degraded}[/]")
     if s.tau_net:
         mag = math.sqrt(sum(x * x for x in s.tau_net))
-        t.add_row("τ_net", f"({s.tau_net[0]:+.1f}, {s.tau_net[1]:+.1f}, {s.tau_net[2]:+.1f})  "
-                  f"|τ_net| {mag:.1f} / τ̄_net {s.tau_bar_net:.1f}")
+        t.add_row("τ_net", f"({s.tau_net[0]:+.1f} N, {s.tau_net[1]:+.1f} N, {s.tau_net[2]:+.1f} N·m)  "
+                  f"|τ_net| {mag:.1f} of τ̄_net {s.tau_bar_net:.1f}")
     for i, (tau, tmax) in enumerate(zip(s.tau, s.tau_max)):
         width = 30
         n = int(round(width * min(1.0, tau / tmax))) if tmax > 0 else 0
         t.add_row(f"thruster {i + 1}", f"[green]{'█' * n}[/]{'·' * (width - n)} {tau:6.1f} N")
-    if s.d_hat:
-        t.add_row("d̂", " ".join(f"{x:.2f}" for x in s.d_hat))
+    if s.d_hat:  # the ten coefficients by name: the five linear ones, then the five quadratic
+        pairs = [f"{name} {value:.2f}" for name, value in zip(DRAG_NAMES, s.d_hat)]
+        t.add_row("d̂ (drag)", "  ".join(pairs[:5]) + "\n" + "  ".join(pairs[5:]))
     age = "—" if s.gps_age is None else f"{s.gps_age:.1f} s"
     cage = "—" if s.compass_age is None else f"{s.compass_age:.2f} s"
-    t.add_row("GPS", f"{s.gps}  age {age}")
+    t.add_row("GPS", f"{s.gps or '—'}  age {age}")
     t.add_row("compass", f"age {cage}")
-    alloc = "—" if s.alloc_us is None else f"{s.alloc_us:.0f} µs"
-    t.add_row("loop", f"allocation {alloc}, step {s.step_us:.0f} µs, jitter {s.jitter_ms:.2f} ms, missed {s.missed}")
+    t.add_row("loop", _timing(s))
     t.add_row("faults", "; ".join(s.faults) if s.faults else "none")
     t.add_row("recording", f"{s.recording} ({s.recording_bytes / 1e6:.2f} MB)")
     return t
 
 
+def _timing(s: Status) -> str:
+    """The step's CPU time, and its wall time when other threads made it longer; lateness is never negative (a
+    tick started early by a fix is on time)."""
+    alloc = "—" if s.alloc_us is None else f"{s.alloc_us:.0f} µs"
+    step = f"step {s.step_cpu_us:.0f} µs CPU"
+    if s.step_us > 1.5 * s.step_cpu_us:
+        step += f" ({s.step_us:.0f} µs wall, sharing the interpreter)"
+    return f"{step}, allocation {alloc} wall, late {max(0.0, s.jitter_ms):.2f} ms, missed {s.missed}"
+
+
 def _plain(s: Status) -> str:
-    e = s.error or (math.nan, math.nan, math.nan)
+    e = s.error or (None, None, None)
     hold = f" HOLD: {s.hold}" if s.hold else ""
     hold += f" DEGRADED: {s.degraded}" if s.degraded else ""
-    return (f"t={s.t:7.1f}s {s.phase:<28} err N {e[0]:+.2f} E {e[1]:+.2f} m ψ {math.degrees(e[2]):+.1f}° "
-            f"max τ {max(s.tau, default=0.0):.1f} N{hold}")
+    hold += f" JOYSTICK: {s.operator}" if s.operator else ""
+    psi = None if e[2] is None else math.degrees(e[2])
+    t = "pre-flight" if s.mission_t is None else f"t={s.mission_t:7.1f}s"
+    return (f"{t} {s.phase:<28} err N {_signed(e[0], '+.2f')} E {_signed(e[1], '+.2f')} m "
+            f"ψ {_signed(psi, '+.1f')}° max τ {max(s.tau, default=0.0):.1f} N{hold}")
 
 
 @app.command("mission")
 def mission(
-    mission_name: str = typer.Argument(..., metavar="MISSION", help="A mission file, or a shipped mission (mill-creek, paper-sim-move, tank-setpoint)."),
-    profile: str | None = typer.Option(None, "--profile", help="Use this vessel profile instead of the mission's."),
+    mission_name: str = typer.Argument(..., metavar="MISSION", autocompletion=complete_mission, help="A mission file, or a shipped mission (mill-creek, paper-sim-move, tank-setpoint)."),
+    profile: str | None = typer.Option(None, "--profile", autocompletion=complete_profile, help="Use this vessel profile instead of the mission's."),
     mock: bool = typer.Option(False, "--mock", help="Run on the built-in mock vessel behind virtual serial ports."),
     speed: float = typer.Option(1.0, "--speed", metavar="K|max", parser=_pace, help="Mock only: the pace, K times real time, or max: as fast as the CPU allows (lockstep)."),
-    clock: str = typer.Option("lockstep", "--clock", metavar="lockstep|wall", help="Mock only: lockstep (the vessel's virtual clock: deterministic at any pace and load) or wall (real threads and deadlines, K times faster)."),
+    clock: str = typer.Option("lockstep", "--clock", metavar="lockstep|wall", autocompletion=lambda: ["lockstep", "wall"], help="Mock only: lockstep (the vessel's virtual clock: deterministic at any pace and load) or wall (real threads and deadlines, K times faster)."),
     log_dir: Path = typer.Option(DEFAULT_LOG_DIR, "--log-dir", help="Folder for the MCAP recording."),
     no_dashboard: bool = typer.Option(False, "--no-dashboard", help="Plain periodic lines instead of the live dashboard."),
     yes: bool = typer.Option(False, "--yes", help="Do not ask for confirmation before starting on real hardware."),
-    wiring: str | None = typer.Option(None, "--wiring", help="Motor wiring: roboteq or rabbit (default: the profile's)."),
-    method: str = typer.Option("feasible", "--method", help="Trajectory planner: feasible or paper."),
+    wiring: str | None = typer.Option(None, "--wiring", metavar="roboteq|rabbit", autocompletion=lambda: ["roboteq", "rabbit"], help="Motor wiring: roboteq or rabbit (default: the profile's)."),
+    method: str = typer.Option("feasible", "--method", metavar="feasible|paper", autocompletion=lambda: ["feasible", "paper"], help="Trajectory planner: feasible or paper."),
     mock_arg: list[str] = typer.Option([], "--mock-arg", help="Extra argument for the mock vessel (repeatable), e.g. --mock-arg=--fault=30:gps_dropout:5."),
     as_json: bool = typer.Option(False, "--json", help="Print the final summary as one JSON object."),
     require_redundancy: bool = typer.Option(False, "--require-redundancy", help="Refuse to start a plan that could not be finished after the loss of any one motor controller."),
+    hold_at_end: bool = typer.Option(False, "--hold-at-end", help="Keep station at the last waypoint until Ctrl-C instead of ending the run."),
 ) -> None:
     """Run MISSION: pre-flight checks, then the control loop until the mission ends or it is stopped."""
+    from asvops.profiles import load_mission, load_profile
+
     m = load_mission(mission_name)
     prof = load_profile(profile) if profile else m.profile()
+    _execute(m, prof, mock=mock, speed=speed, clock=clock, log_dir=log_dir, no_dashboard=no_dashboard, yes=yes,
+             wiring=wiring, method=method, mock_arg=mock_arg, as_json=as_json,
+             require_redundancy=require_redundancy, hold_at_end=hold_at_end)
+
+
+@app.command("joystick")
+def joystick(
+    profile: str | None = typer.Option(None, "--profile", autocompletion=complete_profile, help="The vessel profile (default: the mission's)."),
+    mission_name: str = typer.Option("mill-creek", "--mission", metavar="MISSION", autocompletion=complete_mission, help="Where: the mission whose frame, geofence and alarm limits apply (its waypoints are not used)."),
+    mock: bool = typer.Option(False, "--mock", help="Drive the built-in mock vessel behind virtual serial ports."),
+    speed: float = typer.Option(1.0, "--speed", metavar="K", parser=_pace, help="Mock only: the pace, K times real time."),
+    log_dir: Path = typer.Option(DEFAULT_LOG_DIR, "--log-dir", help="Folder for the MCAP recording."),
+    yes: bool = typer.Option(False, "--yes", help="Do not ask for confirmation before starting on real hardware."),
+    wiring: str | None = typer.Option(None, "--wiring", help="Motor wiring: roboteq or rabbit (default: the profile's)."),
+    mock_arg: list[str] = typer.Option([], "--mock-arg", help="Extra argument for the mock vessel (repeatable)."),
+) -> None:
+    """Drive the vessel by hand through the thrust allocation: w/s surge, a/d sway, q/e yaw, space zero,
+    h hold here (station keeping), x stop."""
+    import numpy as np
+
+    from asvops.core.thrusters import reach
+    from asvops.profiles import load_mission, load_profile
+
+    _import_runtime()
+    from asvops.runtime.operator import Operator
+
+    m = load_mission(mission_name)
+    prof = load_profile(profile) if profile else m.profile()
+    if not sys.stdin.isatty():
+        raise AsvopsError("joystick mode reads its keys from a terminal, and stdin is not one")
+    if speed is MAX_PACE:
+        raise typer.BadParameter("a person drives in joystick mode: the pace must be a number", param_hint="--speed")
+    limits = [[reach(prof.B, prof.tau_max, -e), reach(prof.B, prof.tau_max, e)] for e in np.eye(3)]
+    operator = Operator(step=prof.tau_bar_net / 10.0, limits=np.array(limits))
+    _execute(m, prof, mock=mock, speed=speed, clock="lockstep", log_dir=log_dir, no_dashboard=False, yes=yes,
+             wiring=wiring, method="feasible", mock_arg=mock_arg, as_json=False, operator=operator)
+
+
+def _execute(m, prof, *, mock: bool, speed: float, clock: str, log_dir: Path, no_dashboard: bool, yes: bool,
+             wiring: str | None, method: str, mock_arg: list[str], as_json: bool, require_redundancy: bool = False,
+             hold_at_end: bool = False, operator=None) -> None:
+    """What ``run mission`` and ``run joystick`` share: the mock vessel, the terminal, the signals, the run."""
+    from rich.live import Live
+
     if clock not in ("lockstep", "wall"):
         raise typer.BadParameter(f"expected lockstep or wall, got {clock!r}", param_hint="--clock")
     lockstep = mock and clock == "lockstep"
@@ -203,14 +303,17 @@ def mission(
     try:
         if mock:
             vessel = MockVessel(str(prof.source), str(m.source), pace, wiring, list(mock_arg), lockstep=lockstep)
+            _import_runtime()  # the loop's modules load while the vessel starts (a second each, side by side)
             paths = vessel.ports()
             ports = Ports.from_mock(paths)
             virtual = vessel.clock(paths) if lockstep else None
         else:
+            _import_runtime()
             ports = Ports.from_profile(prof, wiring)
             virtual = None
         # the recording is opened once the ports are known: a run refused before that leaves no file behind
-        log_file = open_in_log_dir(log_dir, run_file_name(datetime.now(timezone.utc), m.name))
+        log_file = open_in_log_dir(log_dir, run_file_name(datetime.now(timezone.utc),
+                                                          "joystick" if operator is not None else m.name))
         log_path = Path(log_file.name)
         tty = sys.stdout.isatty() and not no_dashboard and not as_json
         run_box: list[MissionRun] = []
@@ -247,18 +350,24 @@ def mission(
 
         run = MissionRun(RunConfig(mission=m, profile=prof, ports=ports, log_path=log_path, log_file=log_file,
                                    mock=mock, speed=pace, lockstep=virtual, method=method,
-                                   require_redundancy=require_redundancy), on_progress=progress, on_status=status, confirm=confirm)
+                                   require_redundancy=require_redundancy, operator=operator,
+                                   hold_at_end=hold_at_end), on_progress=progress, on_status=status, confirm=confirm)
         run_box.append(run)
         previous = {}
         for sig, code, name in ((signal.SIGINT, EXIT_SIGINT, "SIGINT"), (signal.SIGTERM, EXIT_SIGTERM, "SIGTERM")):
             previous[sig] = signal.signal(sig, lambda *_a, c=code, n=name: run.request_stop(f"stopped by {n}", c))
         # a terminal that hangs up (an SSH session that dies) ends the display, not the mission
         previous[signal.SIGHUP] = signal.signal(signal.SIGHUP, lambda *_a: terminal.lose("the terminal hung up (SIGHUP)"))
+        keys = _KeyReader(operator) if operator is not None else None
         try:
             if live is not None:
                 terminal.submit(live.start)
+            if keys is not None:
+                keys.start()
             summary = run.execute()
         finally:
+            if keys is not None:
+                keys.stop()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             if live is not None:
@@ -277,7 +386,56 @@ def mission(
     raise typer.Exit(summary.exit_code)
 
 
+class _KeyReader:
+    """The joystick's keys: the terminal in cbreak mode (keys arrive one by one, unechoed; Ctrl-C still
+    interrupts), read on a thread that hands each to the operator. The terminal is restored on stop."""
+
+    def __init__(self, operator) -> None:
+        import termios
+        import threading
+
+        self.operator = operator
+        self.fd = sys.stdin.fileno()
+        self._saved = termios.tcgetattr(self.fd)
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="joystick keys", daemon=True)
+
+    def start(self) -> None:
+        import tty
+
+        tty.setcbreak(self.fd)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import select
+
+        while not self._done.is_set():
+            try:
+                ready, _, _ = select.select([self.fd], [], [], 0.1)
+                key = os.read(self.fd, 1).decode("ascii", "replace") if ready else ""
+            except OSError:  # the terminal went away: stop the vessel, as x would
+                self.operator.stop()
+                return
+            if key:
+                self.operator.press(key)
+            elif ready:  # end of input
+                self.operator.stop()
+                return
+
+    def stop(self) -> None:
+        import termios
+
+        self._done.set()
+        self._thread.join(1.0)
+        try:
+            termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
+        except termios.error:
+            pass
+
+
 def _print_summary(name: str, summary: RunSummary, as_json: bool) -> None:
+    from rich.table import Table
+
     report = summary.__dict__
     if as_json:
         print_json(report)

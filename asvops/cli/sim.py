@@ -4,23 +4,23 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
-from rich.markup import escape
-from rich.table import Table
 
-from asvops import plots
+from asvops.catalog import complete_mission, complete_profile
 from asvops.cli._console import out, print_json
-from asvops.core.model import DRAG_NAMES
 from asvops.errors import AsvopsError
-from asvops.profiles import load_mission, load_profile
-from asvops.sim import SimOptions, SimResult, simulate
+
+if TYPE_CHECKING:  # numpy, the simulator and the rest are imported where they are used: --help starts at once
+    from asvops.sim import SimResult
 
 
 def _floats(text: str | None, count: int, option: str) -> tuple[float, ...] | None:
     if text is None:
         return None
+    import numpy as np
+
     try:
         values = tuple(float(x) for x in text.split(","))
     except ValueError:
@@ -32,6 +32,8 @@ def _floats(text: str | None, count: int, option: str) -> tuple[float, ...] | No
 
 def write_csv(result: SimResult, path: Path) -> None:
     """One row per control cycle."""
+    from asvops.core.model import DRAG_NAMES
+
     n_thr = result.tau.shape[1]
     header = (["t", "x", "y", "psi", "x_d", "y_d", "psi_d", "x_hat", "y_hat", "psi_hat",
                "tau_net_x", "tau_net_y", "tau_net_n", "achieved_x", "achieved_y", "achieved_n", "residual"]
@@ -53,9 +55,9 @@ def write_csv(result: SimResult, path: Path) -> None:
 
 
 def sim(
-    mission: str = typer.Argument(..., help="A mission file, or a shipped mission (paper-sim-move, tank-setpoint, mill-creek)."),
-    profile: str | None = typer.Option(None, "--profile", help="Use this vessel profile instead of the mission's."),
-    method: str = typer.Option("feasible", "--method", help="Trajectory planner: feasible or paper."),
+    mission: str = typer.Argument(..., metavar="MISSION", autocompletion=complete_mission, help="A mission file, or a shipped mission (paper-sim-move, tank-setpoint, mill-creek)."),
+    profile: str | None = typer.Option(None, "--profile", autocompletion=complete_profile, help="Use this vessel profile instead of the mission's."),
+    method: str = typer.Option("feasible", "--method", metavar="feasible|paper", autocompletion=lambda: ["feasible", "paper"], help="Trajectory planner: feasible or paper."),
     rate: float | None = typer.Option(None, "--rate", help="Control loop rate in Hz (default: the profile's)."),
     gps_noise: float = typer.Option(0.0, "--gps-noise", help="GPS noise, metres RMS per axis."),
     gps_rate: float | None = typer.Option(None, "--gps-rate", help="GPS fixes per second (default: every cycle)."),
@@ -75,6 +77,14 @@ def sim(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
 ) -> None:
     """Simulate MISSION on a truth vessel and print a summary of the tracking."""
+    import numpy as np
+    from rich.markup import escape
+    from rich.table import Table
+
+    from asvops import plots
+    from asvops.profiles import load_mission, load_profile
+    from asvops.sim import SimOptions, simulate
+
     m = load_mission(mission)
     prof = load_profile(profile) if profile else m.profile()
     if method not in ("feasible", "paper"):

@@ -3,7 +3,8 @@
 Every message in an asvops recording is a JSON object (MCAP ``message_encoding="json"``) described by a JSON
 schema (``schema encoding="jsonschema"``), so any MCAP tool and Foxglove can open a run. Where Foxglove has a
 well-known schema the recording uses it under its exact name and field names (``foxglove.LocationFix``,
-``foxglove.Log``, ``foxglove.FrameTransform``); the rest are ``asvops.*`` schemas defined here.
+``foxglove.Log``, ``foxglove.FrameTransform``, and for the Map and the 3D panel ``foxglove.GeoJSON``,
+``foxglove.FrameTransforms``, ``foxglove.SceneUpdate``); the rest are ``asvops.*`` schemas defined here.
 
 Portable schemas. Foxglove Studio and Lichtblick (the fork of its open-source version) turn a JSON schema into
 message definitions with a small parser that refuses a whole channel over one field it does not read. Every schema
@@ -22,10 +23,24 @@ base of the step function), recorded exactly as the step saw them.
 
 Frames. The pose is published in the mission's North-East-Down frame (``ned``), as the rest of asvops uses it:
 translation (north, east, 0) and a rotation of ψ about the down axis, q = (0, 0, sin ψ/2, cos ψ/2), for the
-body frame ``base_link`` (forward, starboard, down). NED is right-handed, so Foxglove's 3D panel draws it
-correctly (looking from below, since +z points down; pick a follow frame or flip the view). No ENU conversion
-happens anywhere, which keeps the numbers in the file identical to the loop's. ``foxglove.LocationFix`` is the
-exception required by its definition: its covariance is East-North-Up.
+body frame ``base_link`` (forward, starboard, down), on ``/state/pose`` every tick. The transform tree is
+
+    enu ─► ned ─► base_link ─► gps, thruster/<name> (one per thruster)
+
+``enu`` (x east, y north, z up) is its root only so that Foxglove's 3D panel, whose camera takes +z as up,
+shows the vessel from above with north up (NED is right-handed too, but drawn as the root it is seen from
+below). ``/tf_static`` holds the fixed transforms: enu → ned, the half turn about (1, 1, 0)/√2,
+q = (√½, √½, 0, 0), which maps north to y, east to x and down to −z; base_link → gps at the profile's lever
+arm; base_link → each thruster at (r cos θ, r sin θ, 0), turned by α about the down axis so that its x axis
+is the thrust direction. No number the loop computes is converted to ENU: everything is in ``ned`` and the
+body frame, which keeps the file's numbers identical to the loop's. ``foxglove.LocationFix`` is the exception
+required by its definition: its covariance is East-North-Up.
+
+The Map and the 3D panel. ``/map/estimate`` and ``/map/reference`` (``foxglove.LocationFix``) are the estimate
+and the reference converted back to latitude/longitude with the run's frame, ``/map/plan``
+(``foxglove.GeoJSON``) the plan (legs, waypoints, tolerance circles, the geofence) as written with each plan,
+``/scene/vessel`` (``foxglove.SceneUpdate``) the vessel for the 3D panel; :mod:`asvops.runtime.views` makes
+them, :mod:`asvops.recording.visuals` has their schemas (Foxglove's own) and builders.
 
 Plotting. The quantities people plot are also written as objects with named numeric fields, units in the
 name and the schema's description, so Foxglove's Plot panel addresses them by name:
@@ -60,6 +75,7 @@ import numpy as np
 
 from asvops.core.model import DRAG_NAMES, wrap_angle
 from asvops.errors import InputError, ShapeError
+from asvops.recording import visuals
 
 MESSAGE_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"
@@ -86,6 +102,11 @@ EVENTS = "/events"
 RUN_SUMMARY = "/run/summary"
 RUN_PLAN = "/run/plan"
 MOCK_TRUTH = "/mock/truth"
+MAP_ESTIMATE = "/map/estimate"
+MAP_REFERENCE = "/map/reference"
+MAP_PLAN = "/map/plan"
+TF_STATIC = "/tf_static"
+SCENE_VESSEL = "/scene/vessel"
 
 LOCATION_FIX = "foxglove.LocationFix"
 LOG = "foxglove.Log"
@@ -104,6 +125,9 @@ STEP_INPUTS = "asvops.StepInputs"
 SUMMARY = "asvops.Summary"
 PLAN = "asvops.Plan"
 TRUTH = "asvops.MockTruth"
+GEOJSON = visuals.GEOJSON
+FRAME_TRANSFORMS = visuals.FRAME_TRANSFORMS
+SCENE_UPDATE = visuals.SCENE_UPDATE
 
 TOPIC_SCHEMAS: dict[str, str] = {
     GPS_FIX: LOCATION_FIX,
@@ -122,6 +146,11 @@ TOPIC_SCHEMAS: dict[str, str] = {
     RUN_SUMMARY: SUMMARY,
     RUN_PLAN: PLAN,
     MOCK_TRUTH: TRUTH,
+    MAP_ESTIMATE: LOCATION_FIX,
+    MAP_REFERENCE: LOCATION_FIX,
+    MAP_PLAN: GEOJSON,
+    TF_STATIC: FRAME_TRANSFORMS,
+    SCENE_VESSEL: SCENE_UPDATE,
 }
 """Every fixed topic and its schema name; raw-byte topics come from :func:`raw_topic`."""
 
@@ -479,6 +508,7 @@ SCHEMAS: dict[str, dict] = {
         "comparison": {"type": "object", "description": "A rerun's recording (replay log --rerun --out): how the "
                                                         "rerun compares with the recording it reran"},
     }, required=["duration_s", "reason", "counts"]),
+    **visuals.SCHEMAS,  # the Map's plan, the transform tree, the 3D scene: Foxglove's own definitions
 }
 """Schema name → JSON schema (draft 2020-12)."""
 
@@ -492,6 +522,7 @@ def schema_bytes(name: str) -> bytes:
 # --------------------------------------------------------------------------------------------------- builders
 
 LOG_LEVELS = {"unknown": 0, "debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+FRAME_ENU = "enu"
 FRAME_NED = "ned"
 FRAME_BODY = "base_link"
 FRAME_GPS = "gps"
@@ -564,12 +595,18 @@ def without_nulls(value: Any) -> Any:
 
 def location_fix(t_ns: int, lat: float, lon: float, alt: float | None = None, sigma_e: float | None = None,
                  sigma_n: float | None = None, sigma_u: float | None = None, *,
-                 covariance_type: int | None = None, frame_id: str = FRAME_GPS) -> dict:
+                 covariance_type: int | None = None, frame_id: str = FRAME_GPS,
+                 covariance: Sequence[float] | None = None, color: Mapping[str, float] | None = None) -> dict:
     """A ``foxglove.LocationFix``. With the three standard deviations (m) the covariance is their squares on the
     ENU diagonal, typed DIAGONAL_KNOWN (2) unless ``covariance_type`` says otherwise (e.g. 1 for a figure
-    derived from HDOP); without them it is all zero and UNKNOWN (0). An unknown altitude is written as 0."""
+    derived from HDOP); without them it is all zero and UNKNOWN (0). A full ENU ``covariance`` (9 numbers,
+    row-major, m²) is typed KNOWN (3). ``color`` ({r, g, b, a}, 0..1) is how a map may draw it. An unknown
+    altitude is written as 0."""
     sig = (sigma_e, sigma_n, sigma_u)
-    if any(s is None for s in sig):
+    if covariance is not None:
+        cov = [_finite(x, "covariance") for x in _floats(covariance, "covariance", 9)]
+        kind = 3 if covariance_type is None else int(covariance_type)
+    elif any(s is None for s in sig):
         cov = [0.0] * 9
         kind = 0 if covariance_type is None else int(covariance_type)
     else:
@@ -578,9 +615,12 @@ def location_fix(t_ns: int, lat: float, lon: float, alt: float | None = None, si
         kind = 2 if covariance_type is None else int(covariance_type)
     if kind not in (0, 1, 2, 3):
         raise InputError(f"covariance_type: expected 0, 1, 2 or 3, got {kind}")
-    return {"timestamp": stamp(t_ns), "frame_id": frame_id, "latitude": _finite(lat, "lat"),
-            "longitude": _finite(lon, "lon"), "altitude": 0.0 if alt is None else _finite(alt, "alt"),
-            "position_covariance": cov, "position_covariance_type": kind}
+    out = {"timestamp": stamp(t_ns), "frame_id": frame_id, "latitude": _finite(lat, "lat"),
+           "longitude": _finite(lon, "lon"), "altitude": 0.0 if alt is None else _finite(alt, "alt"),
+           "position_covariance": cov, "position_covariance_type": kind}
+    if color is not None:
+        out["color"] = {k: _finite(color[k], f"color.{k}") for k in "rgba"}
+    return out
 
 
 def log_message(t_ns: int, level: int | str, text: str, *, name: str = "asvops", file: str = "",

@@ -53,6 +53,7 @@ from asvops.runtime.config import (STATION_KEEPING_S, build_run, make_allocator,
 from asvops.runtime.operator import MANUAL, STOP, Operator
 from asvops.runtime.intake import LineWatch, heading_fix, position_fix
 from asvops.runtime.summary import tracking_errors
+from asvops.runtime.views import RunView
 from asvops.runtime.step import Inputs, StepOutput, step
 
 log = logging.getLogger(__name__)
@@ -210,6 +211,7 @@ class MissionRun:
         self._epoch_ns = time.time_ns()
         self._command_seq = 0
         self._preflight_arrivals: list[float] = []
+        self._view: RunView | None | bool = None  # the Map's and the 3D panel's channels (False: switched off)
 
     def _guarded(self, callback: Callable, what: str) -> Callable:
         def call(*args) -> None:
@@ -501,6 +503,7 @@ class MissionRun:
                                                      f.declination_deg, params.reference.duration, reason=why,
                                                      holds_s=[STATION_KEEPING_S], disabled_thrusters=lost,
                                                      station_keeping=True))
+        self._record_view(tick, plan=pose, station_keeping=True)
         self._event("info", f"station keeping at ({pose[0]:.1f} m, {pose[1]:.1f} m, "
                     f"{math.degrees(pose[2]) % 360:.0f}°): {why}", tick)
         return params
@@ -538,6 +541,7 @@ class MissionRun:
                                                          frame.lat0, frame.lon0, frame.north, frame.declination_deg,
                                                          reference.duration, holds_s=self._holds,
                                                          time_limit_s=params.time_limit_s))
+        self._record_view(t_start, plan=start, station_keeping=cfg.operator is not None)
         self._event("info", f"mission {cfg.mission.name} started: {len(reference.legs)} legs, "
                     f"{reference.duration:.0f} s planned")
         errors: list[np.ndarray] = []
@@ -777,6 +781,7 @@ class MissionRun:
                                                      first_waypoint=self._first, holds_s=holds,
                                                      disabled_thrusters=lost, time_limit_s=time_left,
                                                      reason=why))
+        self._record_view(tick, plan=start)
         self._event("warning", f"{why}: {names} left out of the allocation; the rest of the mission "
                     f"({len(reference.legs)} legs, {reference.duration:.0f} s) re-planned from "
                     f"({start[0]:.1f} m, {start[1]:.1f} m) with τ̄_net {now:.1f} N (was {was:.1f} N)", tick)
@@ -824,7 +829,28 @@ class MissionRun:
         for topic, message in records.tick_messages(index, tick, self._ns(tick), started, inputs, out, tau, commands,
                                                     self.config.ports.wiring, step_s, jitter, overrun):
             self._write(topic, tick, message)
+        self._record_view(tick, out=out, tau=tau)
         self._command_seq = index + 1
+
+    def _record_view(self, t: float, *, out: StepOutput | None = None, tau=None, plan=None,
+                     station_keeping: bool = False) -> None:
+        """The Map's and the 3D panel's channels (asvops.runtime.views): a plan's, from the pose ``plan`` (to
+        the waypoints from self._first on), or a tick's. They only show the run: if they fail, they are
+        switched off with an event, and the run goes on."""
+        if self._view is False:
+            return
+        try:
+            if self._view is None:
+                self._view = RunView(self.config.profile, self.config.mission, self.frame)
+            msgs = (self._view.plan(self._ns(t), plan, self._first, station_keeping) if plan is not None
+                    else self._view.tick(t, self._ns(t), out, tau))
+        except Exception as exc:
+            self._view = False
+            self._event("warning", f"the map and 3D view channels failed ({type(exc).__name__}: {exc}) and are "
+                        "switched off; the run goes on", t)
+            return
+        for topic, message in msgs:
+            self._write(topic, t, message)
 
     def _update_status(self, out: StepOutput, gps_info: str, jitter: float, step_s: float, missed: int,
                        faults: list[str]) -> None:

@@ -89,7 +89,7 @@ def test_an_unknown_subcommand_is_a_usage_error(group):
 
 def test_an_unknown_command_and_root_option():
     usage_error(*cli("frobnicate"), "No such command")
-    usage_error(*cli("--version"), "No such option")
+    usage_error(*cli("--no-such-root-option"), "No such option")  # (--version is one now)
 
 
 def tow_csv(tmp_path: Path) -> str:

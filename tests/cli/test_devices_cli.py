@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from asvops.profiles import PROFILES_DIR
 from mock_devices.faults import parse_fault_spec
 from mock_devices.vessel import MockVessel, VesselOptions
 
@@ -125,7 +126,7 @@ def test_check_json_hub_wiring_and_a_silent_controller(tmp_path):
 
 
 def test_check_unplugged_ports_say_not_found(tmp_path):
-    text = (REPO / "profiles" / "usna-sim.toml").read_text()
+    text = (PROFILES_DIR / "usna-sim.toml").read_text()
     text = text[: text.index("[devices.gps]")] + text[text.index("# Configuration (34)"):]  # drop its mock ports
     text += f"""
 [devices]
@@ -156,3 +157,166 @@ def test_check_bad_ports_file_is_a_user_error(tmp_path):
     bad.write_text("{not json")
     proc = run("check", "--profile", "usna-sim", "--ports-file", str(bad))
     assert proc.returncode == 2 and str(bad) in proc.stderr and "Traceback" not in proc.stderr
+
+
+# ------------------------------------------------------------------------------------------------ GPS epochs
+# A receiver sends several sentences per epoch (GGA, RMC, VTG, GST); the monitor prints one fix per epoch, the
+# epoch's sentences merged, its time with the date as soon as one of them (the RMC) told it.
+
+CAPTURES = (REPO / ".." / "shared" / "nmea-captures").resolve()
+CAPTURE_FILES = ("nmea-rtk.log", "hemi.log", "saab-r4.log", "firefly-II.log", "pypilot.log", "polarx2.log")
+
+
+def test_monitor_gps_one_fix_per_epoch_with_its_date(vessel):
+    proc = run("monitor", vessel.paths()["gps"], "--kind", "gps", "--json", "--count", "6")
+    assert proc.returncode == 0, proc.stderr
+    records = json_lines(proc.stdout)
+    assert len(records) == 6
+    times = [dt.datetime.fromisoformat(r["time"]) for r in records]  # every one with its date: "T" and a zone
+    assert all(t.tzinfo is not None for t in times)
+    assert all(b - a == dt.timedelta(seconds=0.2) for a, b in zip(times, times[1:]))  # 5 Hz: one line per epoch
+    for r in records[1:]:  # (the first may have begun mid-epoch)
+        assert r["sentences"] == ["GGA", "RMC", "VTG", "GST"], r
+        assert r["speed"] is not None and r["course"] is not None and r["std_lat"] is not None
+    proc = run("monitor", vessel.paths()["gps"], "--kind", "gps", "--count", "3")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert len(lines) == 3 and all(line.startswith("fix 20") and "T" in line.split()[1] for line in lines), lines
+    assert all("m/s" in line and "(GGA+RMC+VTG+GST)" in line for line in lines[1:]), lines
+
+
+class _ChunkPort:
+    """A stand-in for a serial port: the capture's bytes in chunks of random sizes, a quiet read (b"") now
+    and then, as a real line goes quiet between epochs, then Ctrl-C."""
+
+    def __init__(self, data: bytes, seed: int) -> None:
+        import random
+
+        rng = random.Random(seed)
+        self.chunks: list[bytes] = []
+        i = 0
+        while i < len(data):
+            n = rng.randint(1, 300)
+            self.chunks.append(data[i:i + n])
+            if rng.random() < 0.2:
+                self.chunks.append(b"")
+            i += n
+        self.in_waiting = 0
+
+    def read(self, n: int = 1) -> bytes:
+        if not self.chunks:
+            raise KeyboardInterrupt
+        return self.chunks.pop(0)
+
+
+def _capture_bytes(name: str) -> bytes:
+    path = CAPTURES / name
+    if not path.is_file():
+        pytest.skip(f"NMEA captures not found: expected the folder shared/nmea-captures beside the repo ({CAPTURES})")
+    return b"".join(line for line in path.read_bytes().splitlines(keepends=True) if not line.startswith(b"#"))
+
+
+@pytest.mark.parametrize("name", CAPTURE_FILES)
+def test_monitor_epochs_on_real_receiver_captures(name, monkeypatch):
+    """Each real capture through the monitor's loop: exactly one record per epoch, each equal to the last
+    (fully merged) Fix the decoder made of that epoch, so VTG and RMC refine the epoch's line instead of
+    repeating it; the date, once any RMC or ZDA told one, is on every later fix, the epoch's first included."""
+    from asvops.cli import devices as D
+    from asvops.devices.nmea import Fix, Heading, NmeaReader
+
+    data = _capture_bytes(name)
+    # the oracle: the library's decoder, sentence by sentence; an epoch ends where the next one's first Fix begins
+    epochs: list[Fix] = []
+    headings = 0
+    for d in NmeaReader().feed(data):
+        headings += isinstance(d.message, Heading)
+        if isinstance(d.message, Fix):
+            if d.message.repeat and epochs:
+                epochs[-1] = d.message
+            else:
+                epochs.append(d.message)
+    records: list[dict] = []
+    lines: list[str] = []
+    stats = D._Stats("gps", name)
+    output = D._Output(stats, as_json=True, count=None)
+    monkeypatch.setattr(D, "print_json", records.append)
+    monkeypatch.setattr(output, "reject", lambda reason, raw: None)
+    with pytest.raises(KeyboardInterrupt):
+        D._monitor_nmea(_ChunkPort(data, seed=len(name)), "gps", output, deadline=float("inf"))
+    assert stats.messages == len(records) == len(epochs) + headings > 0
+    assert sum(r["type"] == "heading" for r in records) == headings  # headings pass through, one line each
+    records = [r for r in records if r["type"] == "fix"]
+    assert records == [D.fix_record(f) for f in epochs]
+    for r in records:
+        assert {"GGA", "RMC"} & set(r["sentences"]), r  # an epoch has a position: never a VTG alone
+        assert len(set(r["sentences"])) == len(r["sentences"])
+    dated = [i for i, r in enumerate(records) if r["time"] and "T" in r["time"]]
+    if dated:
+        assert all(r["time"] is None or "T" in r["time"] for r in records[dated[0]:])  # no date lost later
+        first_rmc = next(i for i, r in enumerate(records) if "RMC" in r["sentences"] or "T" in (r["time"] or ""))
+        assert dated[0] <= first_rmc  # the epoch of the first RMC shows its date, though its GGA came first
+    lines.extend(D.fix_line(f) for f in epochs)
+    assert all(line.startswith("fix ") and line.endswith(")") for line in lines)
+
+
+def test_monitor_over_a_pty_prints_one_line_per_epoch_of_a_capture():
+    """polarx2 (GGA, RMC, VTG, GSA, GST, … per epoch) written into a pty the monitor reads, as a subprocess."""
+    from mock_devices.ptys import open_pty
+
+    from asvops.devices.nmea import Fix, NmeaReader
+
+    data = _capture_bytes("polarx2.log")
+    expected = sum(1 for d in NmeaReader().feed(data) if isinstance(d.message, Fix) and not d.message.repeat)
+    pty = open_pty()
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "asvops", "devices", "monitor", pty.path, "--kind", "gps",
+                                 "--json", "--duration", "20", "--count", str(expected)], cwd=REPO,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        import os
+        import time
+
+        time.sleep(4.0)  # the monitor opens the port (a slow machine imports for a while)
+        for i in range(0, len(data), 512):
+            os.write(pty.master, data[i:i + 512])
+            time.sleep(0.02)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        pty.close()
+    assert proc.returncode == 0, stderr
+    records = json_lines(stdout)
+    assert len(records) == expected, (len(records), expected)
+    assert all({"GGA", "RMC"} & set(r["sentences"]) for r in records)
+    times = [r["time"] for r in records]
+    assert len(times) == len(set(times))  # one line per epoch, never a position repeated as a new fix
+
+
+def test_an_epoch_is_printed_once_the_line_has_been_quiet():
+    """Without a next epoch (the last one, or a slow receiver), the epoch's line comes once the port has been
+    quiet for 0.5 s, not before: a short pause inside the epoch's burst does not split it."""
+    from asvops.cli import devices as D
+    from asvops.devices.nmea import NmeaReader, frame
+
+    now = [0.0]
+    printed = []
+
+    class Out:
+        def message(self, record, line):
+            printed.append(record)
+
+    epochs = D._Epochs(Out(), clock=lambda: now[0])
+    reader = NmeaReader()
+    gga = frame("GPGGA,120000.00,3859.526806,N,07627.229068,W,2,09,0.9,0.5,M,0.0,M,,")
+    rmc = frame("GPRMC,120000.00,A,3859.526806,N,07627.229068,W,1.0,45.0,171226,,,D")
+    vtg = frame("GPVTG,45.0,T,,M,1.0,N,1.9,K,D")
+    for sentence, pause in ((gga, 0.2), (rmc, 0.3), (vtg, 0.0)):
+        for d in reader.feed(sentence):
+            epochs.add(d.message)
+        now[0] += pause
+        epochs.quiet()
+    assert printed == []  # 0.3 s at most between the epoch's sentences: still the same epoch
+    now[0] += 0.5
+    epochs.quiet()
+    assert len(printed) == 1
+    r = printed[0]
+    assert r["sentences"] == ["GGA", "RMC", "VTG"] and r["time"] == "2026-12-17T12:00:00+00:00"
+    assert r["speed"] == pytest.approx(1.0 * 1852 / 3600) and r["course"] == 45.0

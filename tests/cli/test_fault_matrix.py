@@ -26,19 +26,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from asvops.profiles import MISSIONS_DIR, PROFILES_DIR
 from asvops.recording import topics as T
 from asvops.recording.reader import open_recording
 
 from _helpers import wait_until
 
-ROOT = Path(__file__).resolve().parents[2]
 SPEED = 5.0  # the wall-clock runs: vessel time K× the wall
 FROZEN_S = 2.0
 
 
 def tank_profile(tmp: Path) -> Path:
     """usna-tank with the Pathfinder's quality requirements and a frozen-compass limit."""
-    text = (ROOT / "profiles" / "usna-tank.toml").read_text()
+    text = (PROFILES_DIR / "usna-tank.toml").read_text()
     text = text.replace("[safety]\n", f"[safety]\nmin_satellites = 5\nmax_hdop = 4.0\n"
                                       f"max_frozen_heading_s = {FROZEN_S}\n", 1)
     path = tmp / "tank.toml"
@@ -47,7 +47,7 @@ def tank_profile(tmp: Path) -> Path:
 
 
 def hold_mission(tmp: Path, profile: Path, hold_s: float, name: str = "matrix") -> Path:
-    text = (ROOT / "profiles" / "missions" / "tank-setpoint.toml").read_text()
+    text = (MISSIONS_DIR / "tank-setpoint.toml").read_text()
     text = text.replace('name = "tank-setpoint"', f'name = "{name}"').replace('profile = "usna-tank"',
                                                                              f'profile = "{profile}"')
     text = text.replace("hold_s = 60.0", f"hold_s = {hold_s}")
@@ -87,9 +87,9 @@ class Ticks:
         for topic, _, m in rec.messages([T.LOOP_INPUTS, T.CONTROL_TRACKING, T.MOTORS_COMMAND, T.STATE_ESTIMATE]):
             if topic == T.LOOP_INPUTS:
                 t, fixes, headings = T.decode_step_inputs(m)
-                self.inputs[t] = (fixes, headings, m["hold"])
+                self.inputs[t] = (fixes, headings, m.get("hold"))
             elif topic == T.CONTROL_TRACKING:
-                self.hold[m["t"]] = m["hold"]
+                self.hold[m["t"]] = m.get("hold")
             elif topic == T.MOTORS_COMMAND:
                 self.tau[m["t"]] = np.array(m["tau_N"])
             else:
@@ -210,7 +210,7 @@ def test_damaged_gps_input_is_survived_and_the_jump_is_not_chased(damage_faults)
 
 
 def motor_run(tmp: Path, *faults: str):
-    mission = hold_mission(tmp, ROOT / "profiles" / "usna-tank.toml", 28.0)
+    mission = hold_mission(tmp, PROFILES_DIR / "usna-tank.toml", 28.0)
     return run(tmp, mission, *faults)
 
 
@@ -242,7 +242,7 @@ def test_a_lost_controller_that_is_needed_stops_the_vessel(tmp_path):
 @pytest.mark.realtime
 def test_overruns_from_a_starved_loop_zero_thrust_and_it_recovers(tmp_path):
     """A CPU hog, made deterministic: the loop's process is stopped 30 ms of every 40 ms for 3 s."""
-    mission = hold_mission(tmp_path, ROOT / "profiles" / "usna-tank.toml", 40.0)
+    mission = hold_mission(tmp_path, PROFILES_DIR / "usna-tank.toml", 40.0)
 
     def starve(proc):
         def running() -> bool:  # the loop runs: its recording is past its second chunk
@@ -271,7 +271,7 @@ def test_overruns_from_a_starved_loop_zero_thrust_and_it_recovers(tmp_path):
 def test_the_hub_watchdog_tripping_during_a_stall_is_recorded_and_survived(tmp_path):
     """The loop's process stopped for 0.6 s (3 s of vessel time at K = 5): the hub hears no frame for longer
     than its 1 s watchdog, stops the motors and says so; the loop holds on its stale inputs and carries on."""
-    mission = hold_mission(tmp_path, ROOT / "profiles" / "usna-tank.toml", 30.0)
+    mission = hold_mission(tmp_path, PROFILES_DIR / "usna-tank.toml", 30.0)
 
     def stall(proc):
         deadline = time.monotonic() + 120
@@ -302,7 +302,7 @@ def test_the_hub_watchdog_tripping_during_a_stall_is_recorded_and_survived(tmp_p
 
 
 def test_a_motor_fault_reported_by_the_hub_leaves_those_thrusters_out(tmp_path):
-    mission = hold_mission(tmp_path, ROOT / "profiles" / "usna-tank.toml", 30.0)
+    mission = hold_mission(tmp_path, PROFILES_DIR / "usna-tank.toml", 30.0)
     logs = tmp_path / "logs"
     cmd = [sys.executable, "-m", "asvops", "run", "mission", str(mission), "--mock", "--speed", "max",
            "--wiring", "rabbit", "--no-dashboard", "--json", "--log-dir", str(logs),

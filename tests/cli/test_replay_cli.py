@@ -255,6 +255,21 @@ def test_plot_and_csv(log_path, tmp_path):
     assert inputs.parent == folder and len(inputs.read_text().splitlines()) == d["topics"][T.LOOP_INPUTS] + 1
 
 
+def test_layout_writes_the_shipped_foxglove_layout(log_path, tmp_path):
+    from asvops.recording.visuals import foxglove_layout
+
+    target = tmp_path / "asvops-layout.json"
+    code, out, err = cli(log_path, "--layout", target)
+    assert code == 0, err
+    assert target.read_bytes() == foxglove_layout() and "configById" in json.loads(target.read_text())
+    assert f"layout written to {target}" in " ".join(out.split())
+    code, out, err = cli(log_path, "--layout", tmp_path / "both.json", "--json")
+    assert code == 0, err
+    assert json.loads(out)["layout"] == str(tmp_path / "both.json") and (tmp_path / "both.json").exists()
+    code, out, err = cli(log_path, "--layout", tmp_path / "no-such-folder" / "x.json")
+    assert code == 2 and "cannot write the layout" in " ".join(err.split())
+
+
 def _pty_paths(proc: subprocess.Popen, timeout: float = 60.0) -> dict:
     """Read ``name: /dev/pts/N`` lines from the command's stdout until it says it is playing."""
     paths, seen = {}, ""

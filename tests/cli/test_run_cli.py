@@ -11,6 +11,7 @@ import jsonschema
 import numpy as np
 import pytest
 
+from asvops.profiles import PROFILES_DIR
 from asvops.recording import topics as T
 from asvops.recording.reader import open_recording
 
@@ -111,7 +112,7 @@ def test_sigint_zeroes_every_thruster_and_closes_the_recording(tmp_path):
 
 
 def test_unplugged_hardware_fails_preflight_clearly(tmp_path):
-    text = (Path(__file__).resolve().parents[2] / "profiles" / "usna-tank.toml").read_text()
+    text = (PROFILES_DIR / "usna-tank.toml").read_text()
     text = text.replace('url = "/dev/ttyUSB0"', f'url = "{tmp_path}/no-gps"')
     (tmp_path / "boat.toml").write_text(text)
     proc = subprocess.run([sys.executable, "-m", "asvops", "run", "mission", "tank-setpoint", "--profile",

@@ -24,6 +24,7 @@ from asvops.devices.compass import CompassDriver
 from asvops.devices.gps import GpsDriver
 from asvops.devices.nmea import Fix, Heading, NmeaReader
 from asvops.devices.rabbit import RabbitHub
+from asvops.profiles import PROFILES_DIR
 from asvops.devices.roboteq import AX3500, MotorBank, ThrusterWiring
 from asvops.errors import DeviceError, InputError
 from asvops.geo import LocalFrame
@@ -257,7 +258,7 @@ def test_applied_power_respects_wiring_and_unidirectional_thrusters(make_vessel)
 
 
 def test_lower_case_forward_and_thrust_curve(tmp_path, make_vessel):
-    text = (REPO / "profiles" / "usna-sim.toml").read_text()
+    text = (PROFILES_DIR / "usna-sim.toml").read_text()
     # thruster 1 forward on the lower-case letter, with a measured curve
     text = text.replace('tau_max_N = 25.0', 'tau_max_N = 25.0\nforward = "lower"\n'
                         'thrust_curve = { duty = [0.0, 0.2, 1.0], thrust_N = [0.0, 0.0, 25.0] }', 1)

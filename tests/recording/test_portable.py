@@ -154,7 +154,8 @@ def test_the_checker_refuses_what_the_parser_refuses(case):
 
 def test_the_checker_accepts_the_official_foxglove_schemas():
     files = sorted(OFFICIAL.glob("*.json"))
-    assert {f.stem for f in files} == {"LocationFix", "Log", "FrameTransform"}
+    assert {f.stem for f in files} == {"LocationFix", "Log", "FrameTransform", "FrameTransforms", "GeoJSON",
+                                       "SceneUpdate"}
     for f in files:
         schema = json.loads(f.read_text())
         Draft202012Validator.check_schema(schema)
@@ -251,6 +252,8 @@ def check_recording(channels: dict) -> None:
 
 def test_a_fresh_mock_recording_is_portable_and_valid(mock_channels):
     assert {ch["name"] for ch in mock_channels.values()} == set(T.SCHEMAS)  # every schema, on a real run
+    # the Map's and the 3D panel's channels are among them, so they are checked against the official schemas
+    assert {T.MAP_ESTIMATE, T.MAP_REFERENCE, T.MAP_PLAN, T.TF_STATIC, T.SCENE_VESSEL} <= set(mock_channels)
     check_recording(mock_channels)
 
 

@@ -15,6 +15,7 @@ from jsonschema import Draft202012Validator
 from asvops.core.model import DRAG_NAMES
 from asvops.errors import InputError, ShapeError
 from asvops.recording import topics as T
+from asvops.recording import visuals as V
 from asvops.recording.writer import encode
 
 OFFICIAL = Path(__file__).resolve().parents[1] / "data" / "foxglove-schemas"  # copies of foxglove's own (MIT)
@@ -42,8 +43,17 @@ def _same_shape(ours: dict, theirs: dict, where: str) -> None:
 
 
 def test_foxglove_schemas_are_the_official_ones():
-    assert FOXGLOVE == ["foxglove.FrameTransform", "foxglove.LocationFix", "foxglove.Log"]
+    assert FOXGLOVE == ["foxglove.FrameTransform", "foxglove.FrameTransforms", "foxglove.GeoJSON",
+                        "foxglove.LocationFix", "foxglove.Log", "foxglove.SceneUpdate"]
     assert {f"foxglove.{f.stem}" for f in OFFICIAL.glob("*.json")} == set(FOXGLOVE)
+
+
+@pytest.mark.parametrize("name", [T.GEOJSON, T.FRAME_TRANSFORMS, T.SCENE_UPDATE])
+def test_the_map_and_3d_schemas_are_foxgloves_files_exactly(name):
+    """The schema record of these channels is Foxglove's definition itself: every field (all the primitives of a
+    scene entity included), every description, the same JSON value as the file."""
+    assert T.SCHEMAS[name] == official(name)
+    assert json.loads(T.schema_bytes(name)) == official(name)
 
 
 @pytest.mark.parametrize("name", FOXGLOVE)
@@ -74,6 +84,10 @@ def test_topics_map_to_known_schemas():
     assert T.TOPIC_SCHEMAS[T.GPS_FIX] == "foxglove.LocationFix"
     assert T.TOPIC_SCHEMAS[T.EVENTS] == "foxglove.Log"
     assert T.TOPIC_SCHEMAS[T.STATE_POSE] == "foxglove.FrameTransform"
+    assert T.TOPIC_SCHEMAS[T.MAP_ESTIMATE] == T.TOPIC_SCHEMAS[T.MAP_REFERENCE] == "foxglove.LocationFix"
+    assert T.TOPIC_SCHEMAS[T.MAP_PLAN] == "foxglove.GeoJSON"
+    assert T.TOPIC_SCHEMAS[T.TF_STATIC] == "foxglove.FrameTransforms"
+    assert T.TOPIC_SCHEMAS[T.SCENE_VESSEL] == "foxglove.SceneUpdate"
     for device in ("gps", "compass", "roboteq0", "roboteq2", "rabbit"):
         for direction in ("rx", "tx"):
             topic = T.raw_topic(device, direction)
@@ -117,6 +131,20 @@ def examples(t_ns: int = 1_700_000_000_123_456_789, t: float = 12.5) -> dict[str
         "asvops.Summary": T.run_summary(61.5, "mission complete", 0, {"ticks": 3075, "overruns": 0}),
         "asvops.Plan": T.plan(12.5, [1.0, -2.0, 0.5], "feasible", 38.99, -76.45, "magnetic", -11.0, 215.1),
         "asvops.MockTruth": T.mock_truth(t, [1.0, -2.0, 0.5], [0.3, 0.0, -0.01]),
+        "foxglove.GeoJSON": V.geojson({"type": "FeatureCollection", "features": [
+            {"type": "Feature", "geometry": {"type": "Point", "coordinates": [-76.48, 38.98]},
+             "properties": {"name": "waypoint 1"}}]}),
+        "foxglove.FrameTransforms": V.frame_transforms([
+            V.transform(t_ns, "enu", "ned", (0, 0, 0), {"x": 0.5 ** 0.5, "y": 0.5 ** 0.5, "z": 0.0, "w": 0.0}),
+            V.transform(t_ns, "base_link", "gps", (0.4, -0.1, 0.0))]),
+        "foxglove.SceneUpdate": V.scene_update([V.entity(
+            t_ns, "base_link", "vessel", metadata={"profile": "usna-tank"},
+            arrows=[V.arrow(V.pose(1.0, 0.5, 0.0, V.yaw(0.3)), 0.4, 0.02, 0.1, 0.05, V.hex_color("#ff7f0e"))],
+            cubes=[V.cube(V.pose(0.1, 0.0, -0.1), V.vector(2.0, 0.8, 0.2), V.color(0.5, 0.5, 0.5, 0.5))],
+            spheres=[V.sphere(V.pose(1.0, 0.5), V.vector(0.1, 0.1, 0.1), V.color(0.2, 0.2, 0.2))],
+            cylinders=[V.cylinder(V.pose(3.0, 2.0), V.vector(0.2, 0.2, 0.01), V.color(0, 1, 0, 0.3))],
+            lines=[V.line([(0, 0), (1, 0), (1, 1)], V.color(0, 0, 1), 2.0, kind=V.LINE_LOOP, scale_invariant=True)],
+            texts=[V.text(V.pose(0, 0, -1), "P1", V.color(1, 1, 1), 12.0)])]),
     }
 
 
