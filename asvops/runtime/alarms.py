@@ -8,7 +8,10 @@ limits, from ``settle_s`` after the plan starts:
 - a **warning** when the error rises above ``warn_m`` (``warn_rad``); it clears, with hysteresis, when the
   error falls below ``clear_fraction`` of the limit, so a noisy error near the limit is one warning, not many;
 - an **abort** when the error stays above ``abort_m`` (``abort_rad``) for ``abort_after_s``: one bad estimate
-  is not a lost vessel, a second of it is;
+  is not a lost vessel, a second of it is. After thrust was held (inputs not trusted, a stalled loop) the vessel
+  has drifted with nothing pushing it, which is not a failure to track: the abort re-arms once the error is
+  back within the abort limits, or ``rearm_s`` after thrust resumed, whichever comes first (the warnings and
+  the geofence still apply meanwhile);
 - a **thrust-limit warning** when the demand τ_net has not been met (the allocation's residual above the
   step's threshold) for longer than ``saturation_s``: the vessel is asked for more than its thrusters give.
 """
@@ -21,6 +24,7 @@ from dataclasses import dataclass
 SETTLE_S = 5.0  # after the plan starts: the estimate and the reference settle onto each other
 ABORT_AFTER_S = 1.0
 CLEAR_FRACTION = 0.8
+REARM_S = 30.0  # after a hold: time to bring a drifted vessel back before a large error aborts again
 
 
 @dataclass(frozen=True)
@@ -35,6 +39,7 @@ class AlarmLimits:
     settle_s: float = SETTLE_S
     abort_after_s: float = ABORT_AFTER_S
     clear_fraction: float = CLEAR_FRACTION
+    rearm_s: float = REARM_S
 
 
 @dataclass(frozen=True)
@@ -47,6 +52,12 @@ class AlarmState:
     saturation_warning: bool = False
     over_abort_since: float | None = None
     unmet_since: float | None = None
+    disarmed_since: float | None = None  # thrust resumed after a hold at this time; the abort not yet re-armed
+
+
+def after_hold(state: AlarmState, t: float) -> AlarmState:
+    """The alarms when thrust resumes at ``t`` after a hold (see the module notes)."""
+    return AlarmState(state.position_warning, state.heading_warning, state.saturation_warning, None, None, t)
 
 
 NO_ALARMS = AlarmState()
@@ -80,7 +91,11 @@ def check_alarms(limits: AlarmLimits, state: AlarmState, t: float, tr: float, di
 
     abort = None
     over = distance_m > limits.abort_m or heading_rad > limits.abort_rad
-    since = (state.over_abort_since if state.over_abort_since is not None else t) if over else None
+    disarmed = state.disarmed_since
+    if disarmed is not None and (not over or t - disarmed >= limits.rearm_s):
+        disarmed = None
+    since = (state.over_abort_since if state.over_abort_since is not None else t) if over and disarmed is None \
+        else None
     if since is not None and t - since >= limits.abort_after_s:
         if distance_m > limits.abort_m:
             abort = (f"tracking error {distance_m:.1f} m above the abort limit {limits.abort_m:g} m for "
@@ -95,4 +110,4 @@ def check_alarms(limits: AlarmLimits, state: AlarmState, t: float, tr: float, di
         events.append(("warning", f"thrust limit: the demand has exceeded what the thrusters can give for "
                                   f"{t - unmet_since:.1f} s (limit {limits.saturation_s:g} s)")
                       if sat else ("info", "thrust limit: the demand is met again"))
-    return AlarmState(pos, hdg, sat, since, unmet_since), events, abort
+    return AlarmState(pos, hdg, sat, since, unmet_since, disarmed), events, abort

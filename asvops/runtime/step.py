@@ -28,7 +28,7 @@ from asvops.core.estimation import (KalmanParams, KalmanState, LowPassParams, Lo
                                     lowpass_estimate, lowpass_update_heading, lowpass_update_position)
 from asvops.core.model import wrap_angle
 from asvops.core.trajectory import Phase, Reference, ReferenceSample
-from asvops.runtime.alarms import NO_ALARMS, AlarmLimits, AlarmState, check_alarms
+from asvops.runtime.alarms import NO_ALARMS, AlarmLimits, AlarmState, after_hold, check_alarms
 
 _EMPTY: tuple = ()
 _ZERO3 = np.zeros(3)
@@ -233,6 +233,8 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
         adapted = ctrl_state is not state.controller
         tau_prev = allocation.tau
     alarms = state.alarms
+    if hold is None and state.hold is not None and state.t_prev is not None:
+        alarms = after_hold(alarms, t)  # thrust resumes: what drifted meanwhile is not a tracking failure
     if estimate is not None and hold is None and abort is None and allocation is not None and inputs.manual is None:
         e = estimate.p - reference.p_d
         alarms, alarm_events, abort = check_alarms(params.alarms, alarms, t, tr, math.hypot(e[0], e[1]),

@@ -171,11 +171,14 @@ def test_completion_in_zsh_and_of_the_users_own_names(tmp_path):
     assert all(f'"{name}"' in zsh for name in ("usna-mine", "usna-openwater", "usna-sim", "usna-tank"))
 
 
-def test_show_completion_prints_the_script():
-    proc = subprocess.run([sys.executable, "-m", "asvops", "--show-completion", "bash"], capture_output=True,
-                          text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert "_ASVOPS_COMPLETE=complete_bash" in proc.stdout and "complete " in proc.stdout
+def test_the_completion_script_for_each_shell():
+    # what --show-completion prints for the shell it detects from its parent process (which a CI job may not
+    # have): asked for by name through the completion variable, as the script itself does
+    for shell, marker in (("bash", "complete_bash"), ("zsh", "complete_zsh"), ("fish", "complete_fish")):
+        proc = subprocess.run([sys.executable, "-m", "asvops"], capture_output=True, text=True, timeout=120,
+                              env={**os.environ, "_ASVOPS_COMPLETE": f"source_{shell}"})
+        assert proc.returncode == 0, proc.stderr
+        assert f"_ASVOPS_COMPLETE={marker}" in proc.stdout, (shell, proc.stdout[:300])
 
 
 # ---- did you mean

@@ -100,3 +100,28 @@ def test_alarm_limits_in_the_mission_are_validated(tmp_path):
     doc["limits"] = dict(doc["limits"], warn_error_m=0.2, abort_error_m=0.5)
     m = parse_mission(doc, str(src))
     assert (m.warn_error_m, m.abort_error_m, m.warn_error_deg) == (0.2, 0.5, 15.0)
+
+
+def test_after_a_hold_the_abort_waits_until_the_vessel_is_back_or_the_rearm_time():
+    import dataclasses
+
+    from asvops.runtime.alarms import after_hold
+
+    limits = dataclasses.replace(LIMITS, rearm_s=20.0)
+    state = after_hold(NO_ALARMS, 10.0)  # thrust resumed at 10 s, the vessel 6 m off (abort limit 5 m)
+    for k in range(200):  # 20 s at 6 m: disarmed, no abort; the warning still comes
+        t = 10.0 + 0.1 * k
+        state, events, abort = check_alarms(limits, state, t, t, 6.0, 0.0, False)
+        assert abort is None
+    assert state.position_warning
+    state, _, abort = check_alarms(limits, state, 30.0, 30.0, 6.0, 0.0, False)
+    assert abort is None and state.disarmed_since is None  # re-armed after rearm_s…
+    state, _, abort = check_alarms(limits, state, 31.0, 31.0, 6.0, 0.0, False)
+    assert abort is not None  # …and a second later the error is still beyond the limit
+    # back within the limit before the re-arm time: armed again at once
+    state = after_hold(NO_ALARMS, 10.0)
+    state, _, _ = check_alarms(LIMITS, state, 12.0, 12.0, 4.0, 0.0, False)
+    assert state.disarmed_since is None
+    for t in (13.0, 14.1):
+        state, _, abort = check_alarms(LIMITS, state, t, t, 6.0, 0.0, False)
+    assert abort is not None
