@@ -528,13 +528,7 @@ FRAME_BODY = "base_link"
 FRAME_GPS = "gps"
 
 
-def stamp(t_ns: int) -> dict:
-    """Foxglove ``time`` from integer nanoseconds."""
-    t_ns = int(t_ns)
-    if t_ns < 0:
-        raise InputError(f"t_ns: expected nanoseconds >= 0, got {t_ns}")
-    sec, nsec = divmod(t_ns, 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
+stamp = visuals.stamp  # Foxglove ``time`` from integer nanoseconds: one definition, with the scene's
 
 
 def _finite(value: Any, name: str) -> float:
