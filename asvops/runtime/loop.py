@@ -619,9 +619,12 @@ class MissionRun:
             hold = None
             motor_faults = self.motors.faults()
             failing = [i for i, f in enumerate(motor_faults) if f and i not in lost]
+            # a starved loop cannot judge its controllers (their answers wait for it, not it for them): the grace
+            # time counts only while the loop itself runs on time
+            starved = overrun_streak > 0 or jitter > prof.safety.max_position_age_s or tick < stalled_until
             if failing:
                 # one missed echo is not a dead controller: act when the fault has lasted the grace time
-                fault_since = tick if fault_since is None else fault_since
+                fault_since = tick if fault_since is None or starved else fault_since
                 names = ", ".join(prof.thrusters[i].name for i in failing)
                 text = f"motor controller fault: thrusters {names} not answering"
                 if tick - fault_since < max(MOTOR_FAULT_GRACE_S, MOTOR_FAULT_GRACE_WALL_S * self._k):
