@@ -228,6 +228,8 @@ def mission(
     as_json: bool = typer.Option(False, "--json", help="Print the final summary as one JSON object."),
     require_redundancy: bool = typer.Option(False, "--require-redundancy", help="Refuse to start a plan that could not be finished after the loss of any one motor controller."),
     hold_at_end: bool = typer.Option(False, "--hold-at-end", help="Keep station at the last waypoint until Ctrl-C instead of ending the run."),
+    live: str | None = typer.Option(None, "--live", metavar="[HOST:]PORT", help="Stream the run, as it is recorded, to a Foxglove WebSocket server on PORT (127.0.0.1 unless HOST is given; read-only: a viewer can send nothing to the vessel)."),
+    live_public: bool = typer.Option(False, "--live-public", help="Allow --live on an address other than loopback (anyone who can reach it can watch)."),
 ) -> None:
     """Run MISSION: pre-flight checks, then the control loop until the mission ends or it is stopped."""
     from asvops.profiles import load_mission, load_profile
@@ -236,7 +238,7 @@ def mission(
     prof = load_profile(profile) if profile else m.profile()
     _execute(m, prof, mock=mock, speed=speed, clock=clock, log_dir=log_dir, no_dashboard=no_dashboard, yes=yes,
              wiring=wiring, method=method, mock_arg=mock_arg, as_json=as_json,
-             require_redundancy=require_redundancy, hold_at_end=hold_at_end)
+             require_redundancy=require_redundancy, hold_at_end=hold_at_end, live=live, live_public=live_public)
 
 
 @app.command("joystick")
@@ -249,6 +251,8 @@ def joystick(
     yes: bool = typer.Option(False, "--yes", help="Do not ask for confirmation before starting on real hardware."),
     wiring: str | None = typer.Option(None, "--wiring", help="Motor wiring: roboteq or rabbit (default: the profile's)."),
     mock_arg: list[str] = typer.Option([], "--mock-arg", help="Extra argument for the mock vessel (repeatable)."),
+    live: str | None = typer.Option(None, "--live", metavar="[HOST:]PORT", help="Stream the run, as it is recorded, to a Foxglove WebSocket server on PORT (127.0.0.1 unless HOST is given; read-only: a viewer can send nothing to the vessel)."),
+    live_public: bool = typer.Option(False, "--live-public", help="Allow --live on an address other than loopback (anyone who can reach it can watch)."),
 ) -> None:
     """Drive the vessel by hand through the thrust allocation: w/s surge, a/d sway, q/e yaw, space zero,
     h hold here (station keeping), x stop."""
@@ -269,12 +273,13 @@ def joystick(
     limits = [[reach(prof.B, prof.tau_max, -e), reach(prof.B, prof.tau_max, e)] for e in np.eye(3)]
     operator = Operator(step=prof.tau_bar_net / 10.0, limits=np.array(limits))
     _execute(m, prof, mock=mock, speed=speed, clock="lockstep", log_dir=log_dir, no_dashboard=False, yes=yes,
-             wiring=wiring, method="feasible", mock_arg=mock_arg, as_json=False, operator=operator)
+             wiring=wiring, method="feasible", mock_arg=mock_arg, as_json=False, operator=operator, live=live,
+             live_public=live_public)
 
 
 def _execute(m, prof, *, mock: bool, speed: float, clock: str, log_dir: Path, no_dashboard: bool, yes: bool,
              wiring: str | None, method: str, mock_arg: list[str], as_json: bool, require_redundancy: bool = False,
-             hold_at_end: bool = False, operator=None) -> None:
+             hold_at_end: bool = False, operator=None, live: str | None = None, live_public: bool = False) -> None:
     """What ``run mission`` and ``run joystick`` share: the mock vessel, the terminal, the signals, the run."""
     from rich.live import Live
 
@@ -299,8 +304,15 @@ def _execute(m, prof, *, mock: bool, speed: float, clock: str, log_dir: Path, no
     from asvops.recording.writer import log_folder, open_in_log_dir, run_file_name
 
     log_folder(log_dir)  # a log folder that cannot be is refused before anything starts
-    vessel = virtual = None
+    address = _live_address(live, live_public)
+    vessel = virtual = viewer = None
     try:
+        if address is not None:
+            from asvops.recording.live import LiveView
+
+            viewer = LiveView(address)
+            err.print(f"live view: {viewer.url} (read-only; in Foxglove or Lichtblick: Open connection → Foxglove "
+                      "WebSocket)", soft_wrap=True)
         if mock:
             vessel = MockVessel(str(prof.source), str(m.source), pace, wiring, list(mock_arg), lockstep=lockstep)
             _import_runtime()  # the loop's modules load while the vessel starts (a second each, side by side)
@@ -351,7 +363,8 @@ def _execute(m, prof, *, mock: bool, speed: float, clock: str, log_dir: Path, no
         run = MissionRun(RunConfig(mission=m, profile=prof, ports=ports, log_path=log_path, log_file=log_file,
                                    mock=mock, speed=pace, lockstep=virtual, method=method,
                                    require_redundancy=require_redundancy, operator=operator,
-                                   hold_at_end=hold_at_end), on_progress=progress, on_status=status, confirm=confirm)
+                                   hold_at_end=hold_at_end, live=viewer), on_progress=progress, on_status=status,
+                         confirm=confirm)
         run_box.append(run)
         previous = {}
         for sig, code, name in ((signal.SIGINT, EXIT_SIGINT, "SIGINT"), (signal.SIGTERM, EXIT_SIGTERM, "SIGTERM")):
@@ -378,12 +391,37 @@ def _execute(m, prof, *, mock: bool, speed: float, clock: str, log_dir: Path, no
             virtual.link.close()  # the vessel sees the channel close and stops
         if vessel is not None:
             vessel.close()
+        if viewer is not None:
+            viewer.close()
     try:  # also after the display went off: the stream lost may not be this one (--json after a closed stderr)
         _print_summary(m.name, summary, as_json)
     except (OSError, ValueError):
         pass  # that stream is gone too: the recording has the summary
     silence_broken_streams()
     raise typer.Exit(summary.exit_code)
+
+
+def _live_address(live: str | None, public: bool):
+    """``--live`` as an address, refused on a non-loopback host without ``--live-public`` (which warns)."""
+    if live is None:
+        if public:
+            raise typer.BadParameter("--live-public only applies with --live HOST:PORT", param_hint="--live-public")
+        return None
+    from asvops.errors import InputError
+    from asvops.recording.live import parse_address
+
+    try:
+        address = parse_address(live)
+    except InputError as exc:
+        raise typer.BadParameter(str(exc).removeprefix(f"--live {live!r}: "), param_hint="--live") from None
+    if not address.loopback:
+        if not public:
+            raise typer.BadParameter(f"{address.host} is not a loopback address: anyone who can reach it could watch "
+                                     "the run; add --live-public to allow that (or view from shore through an SSH "
+                                     "tunnel, see the README)", param_hint="--live")
+        err.print(f"[yellow]warning:[/] the live view listens on {address}: anyone who can reach this machine there "
+                  "can watch the run (read-only)", soft_wrap=True)
+    return address
 
 
 class _KeyReader:

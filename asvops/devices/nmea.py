@@ -162,7 +162,8 @@ class Fix:
     2 DGPS, 4 RTK fixed, 5 RTK float, 6 dead reckoning, ...); without a GGA in the epoch it comes from the RMC
     status (V → 0) and mode indicator (A 1, D 2, R 4, F 5, E 6, M 7, S 8, N 0; none → 1). ``speed`` over ground
     in m/s and ``course`` over ground in degrees true come from RMC or VTG, ``std_lat``/``std_lon``/``std_alt``
-    (m, 1σ) from GST. ``sentence`` is the type that produced this Fix, ``sources`` the types merged into it in
+    (m, 1σ) from GST, with its error ``ellipse`` (semi-major m, semi-minor m, orientation of the semi-major axis
+    in degrees clockwise from true north) when the receiver gives all three. ``sentence`` is the type that produced this Fix, ``sources`` the types merged into it in
     arrival order, ``repeat`` tells whether an earlier Fix of the same epoch was already produced.
     """
 
@@ -179,6 +180,7 @@ class Fix:
     std_lat: float | None = None
     std_lon: float | None = None
     std_alt: float | None = None
+    ellipse: tuple[float, float, float] | None = None
     sentence: str = "GGA"
     talker: str = "GP"
     sources: tuple[str, ...] = ()
@@ -561,6 +563,7 @@ class _Epoch:
     speed: float | None = None
     course: float | None = None
     std: tuple[float | None, float | None, float | None] = (None, None, None)
+    ellipse: tuple[float, float, float] | None = None
     emitted: bool = False
 
 
@@ -651,6 +654,7 @@ class NmeaDecoder:
             std_lat=ep.std[0],
             std_lon=ep.std[1],
             std_alt=ep.std[2],
+            ellipse=ep.ellipse,
             sentence=kind,
             talker=talker,
             sources=ep.seen,
@@ -719,8 +723,12 @@ class NmeaDecoder:
             _num(_field(msg, "std_dev_longitude"), lo=0.0),
             _num(_field(msg, "std_dev_altitude"), lo=0.0),
         )
+        major = _num(_field(msg, "std_dev_major"), lo=0.0)
+        minor = _num(_field(msg, "std_dev_minor"), lo=0.0)
+        orient = _num(_field(msg, "orientation"), lo=0.0, hi=360.0)
         ep = self._enter("GST", tod, positional=False)
         ep.std = std
+        ep.ellipse = None if None in (major, minor, orient) or minor > major else (major, minor, orient)
         return self._fix(ep, "GST", talker) if ep.has_position else None
 
     def _zda(self, msg, talker: str) -> None:

@@ -328,6 +328,14 @@ SCHEMAS: dict[str, dict] = {
         "hdop": _number("Horizontal dilution of precision"),
         "speed_mps": _number("Speed over ground, m/s"),
         "course_deg": _number("Course over ground, degrees clockwise from true north"),
+        "std_lat_m": _number("The receiver's 1-sigma latitude error (GST), m"),
+        "std_lon_m": _number("The receiver's 1-sigma longitude error (GST), m"),
+        "std_alt_m": _number("The receiver's 1-sigma altitude error (GST), m"),
+        "ellipse": _named("asvops.ErrorEllipse", "The receiver's 1-sigma horizontal error ellipse (GST)", (
+            ("major_m", "Semi-major axis, m"), ("minor_m", "Semi-minor axis, m"),
+            ("orientation_deg", "Orientation of the semi-major axis, degrees clockwise from true north"))),
+        "sentences": {"type": "array", "items": {"type": "string"},
+                      "description": "The sentence types the epoch was merged from, in arrival order"},
     }, required=["t_arrival", "quality"]),
     TRUTH: _object(TRUTH, "Where the mock vessel really is at a tick (lockstep runs on the mock only)", {
         "t": _number("Tick time, loop clock s"),
@@ -351,6 +359,7 @@ SCHEMAS: dict[str, dict] = {
     }, required=["t"]),
     REFERENCE: _object(REFERENCE, "The desired trajectory sampled at a tick", {
         "t": _number("Tick time, loop monotonic s"),
+        "t_plan": _number("Time on the plan: s since the plan in force began (a re-plan starts again at 0)"),
         "p_d": _numbers("Desired pose [north m, east m, psi rad]", 3),
         "p_d_dot": _numbers("Its first derivative [m/s, m/s, rad/s]", 3),
         "p_d_ddot": _numbers("Its second derivative [m/s², m/s², rad/s²]", 3),
@@ -488,7 +497,8 @@ SCHEMAS: dict[str, dict] = {
         "hold_fraction": _number("Fraction of cycles with thrust held at zero"),
         "faults": {"type": "array", "items": {"type": "string"}, "description": "What went wrong, once each"},
         "recording": _string("The recording's path"),
-        "recording_bytes": _integer("Its size when the summary was made (0: not yet known)", minimum=0),
+        "recording_bytes": _integer("Its size just before this summary, with every message (the summary, index and "
+                                    "footer follow)", minimum=0),
         "clock": _string("The clock the run ran on: lockstep (a mock vessel's virtual time) or wall"),
         "command_latency_s": {"type": "object", "description": "GPS epoch to the last command it changed reaching "
                               "its controller, by the line speeds (absent: no fix changed a command)",
@@ -502,6 +512,10 @@ SCHEMAS: dict[str, dict] = {
                                     "nonfinite_replaced": _integer("Messages whose non-finite numbers the recorder "
                                                                    "had to write as null", minimum=0),
                                     "bytes_written": _integer("Message bytes written", minimum=0),
+                                    "late": _integer("Messages handed over later than the reorder window, "
+                                                     "written out of log-time order", minimum=0),
+                                    "max_lateness_s": _number("How far the latest of them was out of order, s "
+                                                              "of log time"),
                                     "topics": {"type": "object", "additionalProperties": {"type": "integer"},
                                                "description": "Messages written per topic"},
                                     "error": _string("Why writing failed (absent: it did not)")}},
@@ -668,8 +682,11 @@ def raw_data(message: Mapping) -> bytes:
 
 def gps_fix(t_arrival: float, latitude: float | None, longitude: float | None, altitude: float | None = None, *,
             quality: int = 1, satellites: int | None = None, hdop: float | None = None,
-            speed_mps: float | None = None, course_deg: float | None = None, fix_time: str | None = None) -> dict:
-    """An ``asvops.GpsFix``: everything the receiver said about one fix (what it did not say is left out)."""
+            speed_mps: float | None = None, course_deg: float | None = None, fix_time: str | None = None,
+            std_lat_m: float | None = None, std_lon_m: float | None = None, std_alt_m: float | None = None,
+            ellipse: Sequence[float] | None = None, sentences: Sequence[str] = ()) -> dict:
+    """An ``asvops.GpsFix``: everything the receiver said about one fix (what it did not say is left out).
+    ``ellipse`` is the GST error ellipse (semi-major m, semi-minor m, orientation degrees from true north)."""
     out: dict[str, Any] = {"t_arrival": float(t_arrival)}
     if fix_time is not None:
         out["fix_time"] = str(fix_time)
@@ -678,8 +695,13 @@ def gps_fix(t_arrival: float, latitude: float | None, longitude: float | None, a
     out["quality"] = int(quality)
     if satellites is not None:
         out["satellites"] = int(satellites)
-    for key, value in (("hdop", hdop), ("speed_mps", speed_mps), ("course_deg", course_deg)):
+    for key, value in (("hdop", hdop), ("speed_mps", speed_mps), ("course_deg", course_deg),
+                       ("std_lat_m", std_lat_m), ("std_lon_m", std_lon_m), ("std_alt_m", std_alt_m)):
         _put(out, key, value)
+    if ellipse is not None:
+        out["ellipse"] = _named_values(("major_m", "minor_m", "orientation_deg"), _floats(ellipse, "ellipse", 3))
+    if sentences:
+        out["sentences"] = [str(x) for x in sentences]
     return out
 
 
@@ -717,10 +739,14 @@ def state_estimate(t: float, p: Any, nu: Any, cov: Any, position_age: float, hea
     return out
 
 
-def reference(t: float, p_d: Any, p_d_dot: Any, p_d_ddot: Any, phase: str, leg: int) -> dict:
-    """An ``asvops.Reference``; ``phase`` may be an enum (its ``value`` or name is written)."""
+def reference(t: float, p_d: Any, p_d_dot: Any, p_d_ddot: Any, phase: str, leg: int,
+              t_plan: float | None = None) -> dict:
+    """An ``asvops.Reference`` at tick time ``t`` (``t_plan``: the same instant on the plan's own time);
+    ``phase`` may be an enum (its ``value`` or name is written)."""
     ph = getattr(phase, "value", phase)
     out: dict[str, Any] = {"t": float(t)}
+    if t_plan is not None:
+        out["t_plan"] = float(t_plan)
     _put_vector(out, "p_d", _floats(p_d, "p_d", 3))
     _put_vector(out, "p_d_dot", _floats(p_d_dot, "p_d_dot", 3))
     _put_vector(out, "p_d_ddot", _floats(p_d_ddot, "p_d_ddot", 3))

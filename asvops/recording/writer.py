@@ -6,9 +6,17 @@ written as a warning on ``/events`` as soon as the writer catches up (and in the
 serialises each dict (compact JSON), registers the schema and channel of a topic on first use and writes with
 the ``mcap`` library.
 
+Times. ``log_time`` is when the run recorded the message, on the run's one clock; ``publish_time`` is when it
+was measured, where that is earlier (a fix, a heading), else the log time. Each channel's ``sequence`` counts
+its messages from 1. The writer puts messages in log-time order: it holds each one until a message
+``reorder_window_s`` newer (in log time) has been handed over, or the file is closed, and writes the held ones
+oldest first (ties in hand-over order); a flush writes what was handed over by the flush before it. Several threads hand messages over, each a little after the time it
+stamps, so the order they arrive in is not quite the order of their times; a message more than the window
+late is still written (at once) and counted as ``late`` in the summary, with the largest lateness.
+
 Durability. The file is written in small chunks: every ``flush_interval_s`` the chunk in progress is closed,
 handed to the OS and (``fsync=True``, the default) forced to the disk. A process killed with SIGKILL, or a
-power cut, therefore loses about the last flush interval; :func:`asvops.recording.open_recording` salvages the
+power cut, therefore loses about the last two flush intervals; :func:`asvops.recording.open_recording` salvages the
 rest by reading the records one by one up to the damage. The header, the metadata record and the attachments
 (profile and mission files) are written and flushed before the first message, so even a run that dies at once
 leaves a recording that says what it was.
@@ -21,6 +29,7 @@ The loop is expected to watch ``failed`` and stop the vessel.
 from __future__ import annotations
 
 import errno
+import heapq
 import io
 import json
 import logging
@@ -47,6 +56,9 @@ log = logging.getLogger(__name__)
 DEFAULT_QUEUE_SIZE = 20_000
 """About 20 s of a 50 Hz loop writing ~20 messages a cycle: room for a long disk stall, ~40 MB at worst."""
 DEFAULT_CHUNK_SIZE = 512 * 1024
+DEFAULT_REORDER_WINDOW_S = 0.25
+"""Log time a message is held for older ones: a loop cycle's messages are stamped with its tick but handed over
+after its step (≤ a few ms); a reader thread's bytes are stamped as they are read."""
 _STOP = object()
 _SEPARATORS = (",", ":")
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
@@ -83,6 +95,14 @@ def encode(message: Any) -> tuple[bytes, bool]:
     except ValueError:
         clean = _sanitise(message)
         return json.dumps(clean, separators=_SEPARATORS, allow_nan=False, default=_default).encode(), True
+
+
+def _nanoseconds(value: Any) -> int | None:
+    """``value`` as MCAP nanoseconds (an int in [0, 2**64)), or None."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        return None
+    t = int(value)
+    return t if 0 <= t < 2**64 else None
 
 
 # ------------------------------------------------------------------------------------------------ file names
@@ -166,16 +186,21 @@ class Recorder:
     ``attachments`` are ``(name, bytes, media_type)`` stored verbatim. ``clock`` gives the log time (ns) of what
     the recorder writes itself (attachments, drop warnings, the summary); ``flush_interval_s`` bounds what a crash
     loses. ``compression`` is ``"zstd"``, ``"lz4"`` or ``"none"``; ``chunked=False`` writes every message as a
-    top-level record instead of in chunks (bigger file, no index; same durability).
+    top-level record instead of in chunks (bigger file, no index; same durability). ``tee(topic, log_time_ns,
+    json_bytes)`` is called on the writer thread with each message written (the live view); if it raises, it is
+    switched off with a warning on ``/events`` and the recording goes on.
     """
 
     def __init__(self, path: str | os.PathLike | IO[bytes], *, metadata: Mapping[str, str],
                  attachments: Iterable[tuple[str, bytes, str]] = (), queue_size: int = DEFAULT_QUEUE_SIZE,
                  flush_interval_s: float = 1.0, clock: Callable[[], int] = time.time_ns, fsync: bool = True,
                  compression: str = "zstd", chunked: bool = True, chunk_size: int = DEFAULT_CHUNK_SIZE,
-                 close_timeout_s: float = 30.0) -> None:
+                 close_timeout_s: float = 30.0, reorder_window_s: float = DEFAULT_REORDER_WINDOW_S,
+                 tee: Callable[[str, int, bytes], None] | None = None) -> None:
         if not (isinstance(flush_interval_s, (int, float)) and 0 < flush_interval_s < math.inf):
             raise InputError(f"flush_interval_s: expected a positive number of seconds, got {flush_interval_s!r}")
+        if not (isinstance(reorder_window_s, (int, float)) and 0 <= reorder_window_s < math.inf):
+            raise InputError(f"reorder_window_s: expected seconds >= 0, got {reorder_window_s!r}")
         if int(queue_size) < 1:
             raise InputError(f"queue_size: expected at least 1, got {queue_size!r}")
         if compression not in _COMPRESSION:
@@ -206,7 +231,18 @@ class Recorder:
         self._bytes = 0
         self._size = 0
         self._topic_counts: dict[str, int] = {}
+        self._window_ns = int(round(reorder_window_s * 1e9))
+        self._held: list[tuple[int, int, int, int, bytes]] = []  # (log, hand-over no., channel, publish, data)
+        self._handed = 0
+        self._newest = -1  # newest log time handed over
+        self._released = -1  # newest log time written
+        self._late = 0
+        self._flush_mark = -1
+        self._tee = tee
+        self._tee_failure: str | None = None
+        self._max_late_ns = 0
         self._channels: dict[str, int] = {}
+        self._topic_of: dict[int, str] = {}
         self._schemas: dict[str, int] = {}
         self._complained: set[str] = set()
         self._error: str | None = None
@@ -247,12 +283,13 @@ class Recorder:
         self._thread.start()
 
     # -------------------------------------------------------------------------------------- caller's side
-    def write(self, topic: str, log_time_ns: int, message: dict) -> bool:
+    def write(self, topic: str, log_time_ns: int, message: dict, publish_time_ns: int | None = None) -> bool:
         """Hand one message to the writer thread; never blocks. False if it was dropped (queue full, recorder
-        failed or closed). The recorder owns ``message`` from now on: do not change it afterwards."""
+        failed or closed). ``publish_time_ns``: when it was measured, if earlier than its log time. The recorder
+        owns ``message`` from now on: do not change it afterwards."""
         if self._error is None and not self._closed:
             try:
-                self._queue.put_nowait((topic, log_time_ns, message))
+                self._queue.put_nowait((topic, log_time_ns, message, publish_time_ns))
                 return True
             except queue.Full:
                 pass
@@ -310,6 +347,7 @@ class Recorder:
         """The recorder's counters, as written into the summary."""
         return {"messages_written": self._messages, "dropped": self._dropped, "rejected": self._rejected,
                 "nonfinite_replaced": self._nonfinite, "bytes_written": self._bytes,
+                "late": self._late, "max_lateness_s": self._max_late_ns / 1e9,
                 "topics": dict(self._topic_counts), "error": self._error}
 
     def close(self, summary: Mapping | None = None, *, log_time_ns: int | None = None) -> None:
@@ -380,20 +418,23 @@ class Recorder:
                 sid = self._schemas[schema] = self._mcap.register_schema(schema, T.SCHEMA_ENCODING,
                                                                          T.schema_bytes(schema))
             cid = self._channels[topic] = self._mcap.register_channel(topic, T.MESSAGE_ENCODING, sid)
+            self._topic_of[cid] = topic
         return cid
 
-    def _write_one(self, topic: Any, log_time: Any, message: Any) -> None:
+    def _write_one(self, topic: Any, log_time: Any, message: Any, publish_time: Any = None) -> None:
         cid = self._channel(topic) if isinstance(topic, str) else None
         if cid is None:
             self._complain(f"topic {topic!r}", f"unknown topic {topic!r}: messages on it are not recorded")
             return
-        try:
-            t = int(log_time) if isinstance(log_time, (int, np.integer)) else -1
-        except (TypeError, ValueError):
-            t = -1
-        if not 0 <= t < 2**64:
+        t = _nanoseconds(log_time)
+        if t is None:
             self._complain(f"time {topic}", f"{topic}: log time {log_time!r} is not nanoseconds >= 0 (rejected)")
             return
+        pub = t if publish_time is None else _nanoseconds(publish_time)
+        if pub is None or pub > t:
+            self._complain(f"publish {topic}", f"{topic}: publish time {publish_time!r} is not nanoseconds between "
+                           f"0 and the log time; the log time is used")
+            pub = t
         try:
             data, replaced = encode(message)
         except (TypeError, ValueError, RecursionError) as exc:
@@ -404,10 +445,40 @@ class Recorder:
             if f"nan {topic}" not in self._complained:
                 self._complained.add(f"nan {topic}")
                 log.warning("recording %s: %s: non-finite numbers written as null", self._where, topic)
-        self._mcap.add_message(channel_id=cid, log_time=t, data=data, publish_time=t)
+        self._newest = max(self._newest, t)
+        if t < self._released:  # later than the window: written now, out of order, and counted
+            self._late += 1
+            self._max_late_ns = max(self._max_late_ns, self._released - t)
+            self._add(t, cid, pub, data)
+        else:
+            self._handed += 1
+            heapq.heappush(self._held, (t, self._handed, cid, pub, data))
+        self._release(self._newest - self._window_ns)
+
+    def _release(self, upto: int) -> int:
+        """Write the held messages logged at or before ``upto`` ns, oldest first; how many."""
+        held = self._held
+        n = 0
+        while held and held[0][0] <= upto:
+            t, _, cid, pub, data = heapq.heappop(held)
+            self._released = t
+            self._add(t, cid, pub, data)
+            n += 1
+        return n
+
+    def _add(self, t: int, cid: int, pub: int, data: bytes) -> None:
+        topic = self._topic_of[cid]
+        n = self._topic_counts.get(topic, 0) + 1
+        self._topic_counts[topic] = n
+        self._mcap.add_message(channel_id=cid, log_time=t, data=data, publish_time=pub, sequence=n % 2**32)
         self._messages += 1
         self._bytes += len(data)
-        self._topic_counts[topic] = self._topic_counts.get(topic, 0) + 1
+        if self._tee is not None:
+            try:
+                self._tee(topic, t, data)
+            except Exception as exc:  # the live view only shows the run: it never stops the recording
+                self._tee = None
+                self._tee_failure = f"{type(exc).__name__}: {exc}"
 
     def _report_drops(self) -> None:
         with self._lock:
@@ -416,9 +487,16 @@ class Recorder:
         if new <= 0:
             return
         self._dropped_reported = total
-        t = int(self._clock())
+        t = max(int(self._clock()), self._newest)
         self._write_one(T.EVENTS, t, T.log_message(
             t, "warning", f"recorder queue full: {new} messages dropped (total {total})", name="asvops.recording"))
+
+    def _report_tee(self) -> None:
+        text, self._tee_failure = f"the live view failed ({self._tee_failure}) and is switched off; the recording " \
+                                  "goes on", None
+        log.error("%s", text)
+        t = max(int(self._clock()), self._newest)
+        self._write_one(T.EVENTS, t, T.log_message(t, "warning", text, name="asvops.recording"))
 
     def _run(self) -> None:
         q = self._queue
@@ -440,8 +518,13 @@ class Recorder:
                 if self._dropped != self._dropped_reported:
                     self._report_drops()
                     dirty = True
+                if self._tee_failure is not None:
+                    self._report_tee()
                 now = time.monotonic()
                 if now >= next_flush:
+                    # what was handed over by the last flush is written by this one, whatever comes after it
+                    dirty = self._release(self._flush_mark) > 0 or dirty
+                    self._flush_mark = self._newest
                     if dirty:
                         self._flush()
                         dirty = False
@@ -454,7 +537,13 @@ class Recorder:
                 if item is not _STOP:
                     self._write_one(*item)
             self._report_drops()
+            self._release(2**64)
+            if self._tee_failure is not None:
+                self._report_tee()
+                self._release(2**64)
+            self._flush()  # so that the summary can say how big the file is
             self._write_summary()
+            self._release(2**64)
             self._mcap.finish()
             self._flush()
         except Exception as exc:  # the disk, not the caller: record it and stop
@@ -468,11 +557,21 @@ class Recorder:
         now = int(self._clock())
         if msg.get("duration_s") is None:
             msg["duration_s"] = max(0.0, (now - self._t_start_ns) / 1e9)
+        if not msg.get("recording_bytes"):  # the caller cannot know it before the file is finished
+            msg["recording_bytes"] = self._position()
         msg.setdefault("reason", "")
         msg.setdefault("counts", {})
         # an unknown exit code or no error is left out, as everywhere in the recording (its schemas have no null)
         msg["recorder"] = {k: v for k, v in self.counters().items() if v is not None}
-        self._write_one(T.RUN_SUMMARY, now if t is None else t, msg)
+        # the last message of the run: without a time of its own, after everything it sums up
+        self._write_one(T.RUN_SUMMARY, max(now, self._newest) if t is None else t, msg)
+
+    def _position(self) -> int:
+        """Bytes in the file so far (at close: every message; the summary, index and footer follow)."""
+        try:
+            return int(self._stream.tell())
+        except (AttributeError, OSError, ValueError):
+            return self._size
 
     def _close_stream(self) -> None:
         try:

@@ -82,3 +82,43 @@ class LineWatch:
 
 def _counts(c: dict[str, int]) -> str:
     return ", ".join(f"{k} {n}" for k, n in sorted(c.items()))
+
+
+class EpochCollector:
+    """One record per receiver epoch, with everything the epoch's sentences carried.
+
+    A receiver sends its epoch as several sentences (GGA, then RMC, VTG, GST…); the decoder hands out a
+    :class:`~asvops.devices.nmea.Fix` for the first one with a position and again, merged, for each later one
+    (``repeat``). The loop uses the first at once; the recording wants the merged whole (speed and course come
+    with RMC/VTG, the receiver's accuracy with GST). ``offer`` returns the epochs complete now, as
+    ``(fix, t_arrival, t_measured)`` of their first position sentence with the epoch's last merge: an epoch is
+    complete when the next one begins, or when it has all the sentence types the previous epoch had (so, after
+    the first epoch, it is recorded as soon as its last sentence is in). ``flush`` returns the one still open.
+    """
+
+    def __init__(self) -> None:
+        self._open: list | None = None  # [latest merged fix, t_arrival, t_measured]
+        self._expected: frozenset[str] | None = None
+
+    def offer(self, fix: NmeaFix, t_arrival: float, t_measured: float) -> list[tuple[NmeaFix, float, float]]:
+        done = []
+        if not fix.repeat:
+            done = self.flush()
+            self._open = [fix, t_arrival, t_measured]
+        elif self._open is None:  # a sentence of an epoch already recorded: the next epochs will wait for it too
+            if self._expected is not None:
+                self._expected |= set(fix.sources)
+            return []
+        else:
+            self._open[0] = fix
+        if self._expected is not None and self._expected <= set(fix.sources):
+            done += self.flush()
+        return done
+
+    def flush(self) -> list[tuple[NmeaFix, float, float]]:
+        if self._open is None:
+            return []
+        fix, t_arrival, t_measured = self._open
+        self._open = None
+        self._expected = frozenset(fix.sources)
+        return [(fix, t_arrival, t_measured)]

@@ -51,7 +51,7 @@ from asvops.runtime.lockstep import LockstepClock
 from asvops.runtime.config import (STATION_KEEPING_S, build_run, make_allocator, remaining_mission, replan,
                                    station_keeping)
 from asvops.runtime.operator import MANUAL, STOP, Operator
-from asvops.runtime.intake import LineWatch, heading_fix, position_fix
+from asvops.runtime.intake import EpochCollector, LineWatch, heading_fix, position_fix
 from asvops.runtime.summary import tracking_errors
 from asvops.runtime.views import RunView
 from asvops.runtime.step import Inputs, StepOutput, step
@@ -118,6 +118,7 @@ class RunConfig:
     require_redundancy: bool = False  # refuse a plan that could not be finished after a motor-controller loss
     operator: Operator | None = None  # joystick mode: the operator's demand or station keeping, no mission plan
     hold_at_end: bool = False  # keep station at the last waypoint until stopped, instead of ending the run
+    live: object | None = None  # the live view (asvops.recording.live.LiveView): gets what the recorder writes
 
 
 @dataclass
@@ -208,7 +209,10 @@ class MissionRun:
         self.status = Status(tau_bar_net=config.profile.tau_bar_net,
                              tau_max=tuple(config.profile.tau_max.tolist()))
         self.frame: LocalFrame | None = None
-        self._epoch_ns = time.time_ns()
+        # log time: the wall's UTC at the clock's present (a K× wall clock is slowed back down); in lockstep the
+        # virtual clock from here on, so a run at any pace has the same log times but for this start
+        self._epoch_ns = time.time_ns() - int(round(self.clock.now() / self._k * 1e9))
+        self._epochs = EpochCollector()
         self._command_seq = 0
         self._preflight_arrivals: list[float] = []
         self._view: RunView | None | bool = None  # the Map's and the 3D panel's channels (False: switched off)
@@ -246,12 +250,17 @@ class MissionRun:
 
     # -- time ------------------------------------------------------------------------------------------------
     def _ns(self, t: float) -> int:
-        """A clock time as the recording's log time (ns since the epoch, on the run's scaled clock)."""
-        return self._epoch_ns + int(round(t * 1e9))
+        """A clock time as the recording's log time: ns since the Unix epoch (see ``_epoch_ns``)."""
+        return self._epoch_ns + int(round(t / self._k * 1e9))
 
-    def _write(self, topic: str, t: float, message: dict) -> None:
+    def _write(self, topic: str, t: float, message: dict, measured: float | None = None) -> None:
+        """Record ``message`` at clock time ``t``; ``measured``: when what it holds was measured, if earlier."""
         if self.recorder is not None:
-            self.recorder.write(topic, self._ns(t), message)
+            self.recorder.write(topic, self._ns(t), message, None if measured is None else self._ns(min(measured, t)))
+
+    def _measured(self, item, device) -> float:
+        """When a sentence began on the line (its arrival minus its characters' time): the measurement's time."""
+        return item.time - (len(item.sentence.raw) + 2) * device.settings.char_time_s * self._k  # + CR LF
 
     def _tap(self, device: str):
         def tap(direction: str, data: bytes) -> None:
@@ -282,13 +291,18 @@ class MissionRun:
                     "origin": "first_fix" if o.first_fix else f"{o.lat!r},{o.lon!r}",
                     "start_time": start_utc.isoformat(), "mode": "mock" if cfg.mock else "hardware",
                     "speed": "max" if math.isinf(cfg.speed) else repr(cfg.speed),
-                    "clock": "lockstep" if cfg.lockstep is not None else "wall", "wiring": cfg.ports.wiring, "rate_hz": repr(cfg.profile.rate_hz)}
+                    "clock": "lockstep" if cfg.lockstep is not None else "wall",
+                    "log_time": ("virtual: the mock vessel's lockstep clock in ns, from the run's wall start"
+                                 if cfg.lockstep is not None else "wall clock UTC, ns since the Unix epoch"),
+                    "publish_time": "when a measurement began on its line (a sentence's first byte); else the "
+                                    "log time", "wiring": cfg.ports.wiring, "rate_hz": repr(cfg.profile.rate_hz)}
         if cfg.hold_at_end:
             metadata["hold_at_end"] = "true"  # the rerun goes on past the mission's end, as this run did
         if cfg.operator is not None:
             metadata["mode_of_control"] = "joystick"
         self.recorder = factory(cfg.log_file if cfg.log_file is not None else cfg.log_path, metadata=metadata,
-                                attachments=attachments)
+                                attachments=attachments, clock=lambda: self._ns(self.clock.now()),
+                                **({"tee": cfg.live.publish} if cfg.live is not None else {}))
         self.status.recording = str(cfg.log_path)
         # CPython hands the interpreter lock to a waiting thread only after this interval (default 5 ms): the
         # recorder's encoding would then hold up the motor writers and the loop by up to that much
@@ -586,14 +600,17 @@ class MissionRun:
             fixes, headings = [], []
             for item in self._drain(self.gps):
                 msg = item.message
-                if isinstance(msg, NmeaFix) and not msg.repeat:
+                if not isinstance(msg, NmeaFix):
+                    continue
+                for done in self._epochs.offer(msg, item.time, self._measured(item, self.gps)):
+                    self._record_fix(tick, *done)
+                if not msg.repeat:
                     fix = position_fix(frame, msg, item.time, last_psi, arm)
                     fixes.append(fix)
                     if aligner is not None:
                         aligner.observe(item.time)
-                    self._record_fix(item.time, msg)
                     # the epoch: when the receiver began the sentence, its characters' time on the line earlier
-                    epoch = item.time - (len(item.sentence.raw) + 2) * self.gps.settings.char_time_s  # + CR LF
+                    epoch = self._measured(item, self.gps)
                     last_fix_info = f"q{msg.quality} {msg.satellites} sats HDOP {msg.hdop}"
             for item in self._drain(self.compass):
                 msg = item.message
@@ -601,7 +618,8 @@ class MissionRun:
                     h = heading_fix(frame, msg, item.time)
                     headings.append(h)
                     last_psi = h.psi
-                    self._write(records.HEADING, item.time, records.heading(item.time, msg.degrees, msg.reference, h.psi))
+                    self._write(records.HEADING, tick, records.heading(item.time, msg.degrees, msg.reference, h.psi),
+                                self._measured(item, self.compass))
             for watch, device in ((gps_watch, self.gps), (compass_watch, self.compass)):
                 change = watch.update(tick, device.counts)
                 if change is not None:
@@ -748,6 +766,8 @@ class MissionRun:
                 self._event("info", f"station kept at the last waypoint for {tick - holding_at_end:.1f} s, "
                             f"then {reason}", tick)
                 exit_code, reason = EXIT_COMPLETED, "mission complete"
+        for done in self._epochs.flush():  # the last receiver epoch, as far as it came
+            self._record_fix(self.clock.now(), *done)
         self._stop_everything()
         if exit_code == EXIT_COMPLETED and operator is None:
             exit_code, reason = self._verdict(errors)
@@ -821,11 +841,12 @@ class MissionRun:
         if isinstance(item, Received) and isinstance(item.message, NmeaFix) and not item.message.repeat:
             self._wake.set()
 
-    def _record_fix(self, t: float, fix: NmeaFix) -> None:
-        self._write(records.GPS_DETAIL, t, records.gps_detail(t, fix))
+    def _record_fix(self, t: float, fix: NmeaFix, arrival: float, measured: float) -> None:
+        """A receiver epoch, merged from all its sentences, recorded at ``t`` (it was measured at ``measured``)."""
+        self._write(records.GPS_DETAIL, t, records.gps_detail(arrival, fix), measured)
         if fix.has_fix:
             sigma = (fix.hdop or 1.0) * self.config.profile.estimation.sigma_pos_m
-            self._write(records.LOCATION_FIX, t, records.location_fix(self._ns(t), fix, sigma))
+            self._write(records.LOCATION_FIX, t, records.location_fix(self._ns(measured), fix, sigma), measured)
 
     def _record_tick(self, index: int, tick: float, started: float, inputs: Inputs, out: StepOutput,
                      tau: np.ndarray, commands: np.ndarray, step_s: float, jitter: float, overrun: bool) -> None:
@@ -948,7 +969,7 @@ class MissionRun:
         rec = self.recorder
         if rec is not None:
             try:
-                rec.close(records.summary(summary))
+                rec.close(records.summary(summary), log_time_ns=self._ns(self.clock.now()))
                 summary.recording_bytes = int(Path(self.config.log_path).stat().st_size)
             except Exception as exc:
                 log.error("closing the recording failed: %s", exc)

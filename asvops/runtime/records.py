@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict
 
 from asvops.recording import topics as T
@@ -36,11 +37,28 @@ def heading(t: float, degrees, reference: str, psi: float) -> dict:
 def gps_detail(t: float, fix) -> dict:
     return T.gps_fix(t, fix.lat, fix.lon, fix.altitude, quality=fix.quality or 0, satellites=fix.satellites,
                      hdop=fix.hdop, speed_mps=fix.speed, course_deg=fix.course,
-                     fix_time=None if fix.time is None else fix.time.isoformat())
+                     fix_time=None if fix.time is None else fix.time.isoformat(), std_lat_m=fix.std_lat,
+                     std_lon_m=fix.std_lon, std_alt_m=fix.std_alt, ellipse=fix.ellipse, sentences=fix.sources)
 
 
 def location_fix(t_ns: int, fix, sigma_m: float) -> dict:
-    # σ from HDOP × the receiver's σ: an approximation, so typed APPROXIMATED (1)
+    """The fix for the Map, with the receiver's own accuracy when its epoch had a GST: the error ellipse as the
+    full ENU covariance (KNOWN), or σ_lat, σ_lon on the diagonal (DIAGONAL_KNOWN); without a GST, HDOP × the
+    profile's σ (``sigma_m``), an approximation (APPROXIMATED)."""
+    up = fix.std_alt
+    if fix.ellipse is not None:
+        a, b, theta = fix.ellipse
+        th = math.radians(theta)
+        u = (math.sin(th), math.cos(th))  # the semi-major axis, east and north parts
+        w = (math.cos(th), -math.sin(th))
+        ee = a * a * u[0] * u[0] + b * b * w[0] * w[0]
+        nn = a * a * u[1] * u[1] + b * b * w[1] * w[1]
+        en = a * a * u[0] * u[1] + b * b * w[0] * w[1]
+        uu = (up if up is not None else 2.0 * a) ** 2
+        return T.location_fix(t_ns, fix.lat, fix.lon, fix.altitude, covariance=[ee, en, 0.0, en, nn, 0.0, 0.0, 0.0, uu])
+    if fix.std_lat is not None and fix.std_lon is not None:
+        s_u = up if up is not None else 2.0 * max(fix.std_lat, fix.std_lon)
+        return T.location_fix(t_ns, fix.lat, fix.lon, fix.altitude, fix.std_lon, fix.std_lat, s_u)
     return T.location_fix(t_ns, fix.lat, fix.lon, fix.altitude, sigma_m, sigma_m, 2.0 * sigma_m, covariance_type=1)
 
 
@@ -56,8 +74,9 @@ def pose(t_ns: int, p) -> dict:
     return T.frame_transform(t_ns, float(p[0]), float(p[1]), float(p[2]))
 
 
-def reference(ref, phase) -> dict:
-    return T.reference(ref.t, ref.p_d, ref.p_d_dot, ref.p_d_ddot, phase.text, phase.index)
+def reference(tick: float, ref, phase) -> dict:
+    # ``t`` is the tick, as on every other tick topic; the reference's own time is the plan's (from its start)
+    return T.reference(tick, ref.p_d, ref.p_d_dot, ref.p_d_ddot, phase.text, phase.index, t_plan=ref.t)
 
 
 def tracking(t: float, control, hold: str | None, p=None, p_d=None) -> dict:
@@ -93,7 +112,7 @@ def tick_messages(index: int, tick: float, t_ns: int, started: float, inputs, ou
     if out.estimate is not None:
         msgs.append((ESTIMATE, estimate(out.estimate)))
         msgs.append((POSE, pose(t_ns, out.estimate.p)))
-    msgs.append((REFERENCE, reference(out.reference, out.phase)))
+    msgs.append((REFERENCE, reference(tick, out.reference, out.phase)))
     if out.control is not None:
         p = None if out.estimate is None else out.estimate.p
         msgs.append((TRACKING, tracking(tick, out.control, out.hold, p, out.reference.p_d)))

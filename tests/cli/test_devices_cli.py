@@ -163,7 +163,7 @@ def test_check_bad_ports_file_is_a_user_error(tmp_path):
 # A receiver sends several sentences per epoch (GGA, RMC, VTG, GST); the monitor prints one fix per epoch, the
 # epoch's sentences merged, its time with the date as soon as one of them (the RMC) told it.
 
-CAPTURES = (REPO / ".." / "shared" / "nmea-captures").resolve()
+CAPTURES = REPO / "tests" / "data" / "nmea-captures"  # gpsd's regression captures (BSD-2, COPYING.gpsd)
 CAPTURE_FILES = ("nmea-rtk.log", "hemi.log", "saab-r4.log", "firefly-II.log", "pypilot.log", "polarx2.log")
 
 
@@ -212,7 +212,7 @@ class _ChunkPort:
 def _capture_bytes(name: str) -> bytes:
     path = CAPTURES / name
     if not path.is_file():
-        pytest.skip(f"NMEA captures not found: expected the folder shared/nmea-captures beside the repo ({CAPTURES})")
+        raise FileNotFoundError(f"NMEA captures missing from the repository: {CAPTURES}")
     return b"".join(line for line in path.read_bytes().splitlines(keepends=True) if not line.startswith(b"#"))
 
 

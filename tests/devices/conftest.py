@@ -10,14 +10,14 @@ import pytest
 from mock_devices.ptys import Pty, open_pty
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-CAPTURES = (REPO_ROOT / ".." / "shared" / "nmea-captures").resolve()
+CAPTURES = REPO_ROOT / "tests" / "data" / "nmea-captures"  # gpsd's regression captures (BSD-2, COPYING.gpsd)
 
 
 @pytest.fixture(scope="session")
 def captures_dir() -> Path:
-    """The gpsd regression captures (``X.log`` + ``X.log.chk``) kept beside the repository."""
+    """The gpsd regression captures (``X.log`` + ``X.log.chk``) kept in tests/data."""
     if not CAPTURES.is_dir() or not any(CAPTURES.glob("*.log")):
-        pytest.skip(f"NMEA captures not found: expected the folder shared/nmea-captures beside the repo ({CAPTURES})")
+        raise FileNotFoundError(f"NMEA captures missing from the repository: {CAPTURES}")
     return CAPTURES
 
 
