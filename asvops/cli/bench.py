@@ -1,7 +1,8 @@
 """``asvops bench``: how fast the in-loop numerics are on this machine, measured side by side.
 
-The command is a list of benchmark sections (:data:`SECTIONS`); each section measures and returns plain rows,
-the command prints them as one table per section, or everything as one JSON object with ``--json``. A new
+The command is a list of benchmark sections (:data:`SECTIONS`); each section measures and returns plain rows and
+its target checks, the command prints them as one table per section, or everything as one JSON object with
+``--json``, and a line on stderr as each section starts and ends (:func:`run_sections` reports it). A new
 benchmark is one more :class:`Section`.
 
 Timings are wall-clock (``time.perf_counter_ns`` around each call), interleaved between the methods demand by
@@ -13,28 +14,36 @@ from __future__ import annotations
 
 import bisect
 import math
+import sys
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import typer
 from rich import box
 from rich.table import Table
 
-from asvops.cli._console import out, print_json
+from asvops.cli._console import out, print_json, write_line
 from asvops.core.allocation import Allocator
 from asvops.core.thrusters import positively_spans, tau_bar_net, thrust_matrix
 from asvops.profiles import load_profile
 
+if TYPE_CHECKING:
+    from asvops.benchmarks.qp_peers import QPPeer
+
 
 @dataclass(frozen=True)
 class BenchOptions:
-    """What every section gets: demands per sequence, passes over each sequence, the random seed."""
+    """What every section gets: demands per sequence, passes over each sequence, the random seed, and the results
+    of the sections that ran before it in the same run, by name (a target relative to another section's figure
+    is checked against that figure, measured under the same load)."""
 
     samples: int
     repeats: int
     seed: int
+    earlier: Mapping[str, SectionResult] = field(default_factory=dict)
 
 
 @dataclass
@@ -59,6 +68,7 @@ class Section:
 # allocation
 
 _ALLOC_METHODS = (("asvops", "active_set"), ("clarabel", "clarabel"), ("bvls", "bvls"))
+_EXACT_RESIDUAL = 1e-9  # asvops meets a demand when ‖Bτ − τ_net‖ ≤ this × max(1, ‖τ_net‖): rounding, no more
 
 
 def random_spanning_B(rng: np.random.Generator, n: int, tau_max: float = 25.0) -> np.ndarray:
@@ -85,45 +95,92 @@ def _percentiles(ns: list[int]) -> tuple[float, float]:
     return float(np.median(us)), float(np.percentile(us, 99))
 
 
-def allocation_section(opts: BenchOptions) -> SectionResult:
-    """Solve time of the allocator against Clarabel and scipy BVLS, same demands, same run."""
-    rng = np.random.default_rng(opts.seed)
+def _usna_sim_case() -> tuple[str, np.ndarray, np.ndarray]:
     sim = load_profile("usna-sim")
-    cases = [("usna-sim 6", np.array(sim.B), np.array(sim.tau_max))]
+    return "usna-sim 6", np.array(sim.B), np.array(sim.tau_max)
+
+
+def _compare_allocations(case: str, B: np.ndarray, tau_max: np.ndarray, seq_name: str, demands: np.ndarray,
+                         repeats: int, peers: Sequence[QPPeer]) -> list[dict]:
+    """One sequence of demands through asvops, the reference methods and the QP ``peers`` (built for this B),
+    interleaved demand by demand so that a busy machine slows them alike: one row per method, asvops's first."""
+    allocators = [Allocator(B, 0.0, tau_max, method=method) for _, method in _ALLOC_METHODS]
+    labels = [label for label, _ in _ALLOC_METHODS] + [p.name for p in peers]
+    terms = [p.linear_terms(demands) for p in peers]  # f (or a) of every demand, before any timing
+    times: list[list[int]] = [[] for _ in labels]
+    gap = [0.0 for _ in labels]
+    extra: list[list[float]] = [[] for _ in labels]  # Σ|τ| − asvops's, on the demands asvops meets
+    failed = [0 for _ in labels]
+    for _ in range(repeats):
+        for a in allocators:
+            a.reset()
+        for i, t in enumerate(demands):
+            scale = max(1.0, float(t @ t))
+            f0 = thrust0 = 0.0
+            exact = False
+            for k, a in enumerate(allocators):
+                t0 = time.perf_counter_ns()
+                res = a.solve(t)
+                times[k].append(time.perf_counter_ns() - t0)
+                f = res.residual**2
+                thrust = float(np.abs(res.tau).sum())
+                if k == 0:
+                    f0, thrust0 = f, thrust
+                    exact = res.residual <= _EXACT_RESIDUAL * math.sqrt(scale)
+                else:
+                    gap[k] = max(gap[k], (f - f0) / scale)
+                if res.status != "optimal":
+                    failed[k] += 1
+                if exact:
+                    extra[k].append(thrust - thrust0)
+            for k, (peer, q) in enumerate(zip(peers, terms), start=len(allocators)):
+                qi = q[i]
+                t0 = time.perf_counter_ns()
+                raw = peer.solve(qi)
+                times[k].append(time.perf_counter_ns() - t0)
+                tau = peer.solution(raw)
+                if tau is None:
+                    failed[k] += 1
+                    continue
+                r = B @ tau - t
+                gap[k] = max(gap[k], (float(r @ r) - f0) / scale)
+                if exact:
+                    extra[k].append(float(np.abs(tau).sum()) - thrust0)
+    base_med, base_p99 = _percentiles(times[0])
+    rows = []
+    for k, label in enumerate(labels):
+        med, p99 = _percentiles(times[k])
+        rows.append({"case": case, "n": int(B.shape[1]), "sequence": seq_name, "method": label,
+                     "median_us": med, "p99_us": p99, "ratio_median": med / base_med,
+                     "ratio_p99": p99 / base_p99, "max_objective_gap": gap[k],
+                     "extra_thrust_max_N": max(extra[k], default=math.nan),
+                     "extra_thrust_mean_N": float(np.mean(extra[k])) if extra[k] else math.nan,
+                     "exact_demands": len(extra[k]), "failed": failed[k]})
+    return rows
+
+
+def allocation_section(opts: BenchOptions) -> SectionResult:
+    """Solve time of the allocator against Clarabel and scipy BVLS (the same problem, the same tie-break) and
+    against DAQP and quadprog (the usual regularised QP), same demands, interleaved in the same run."""
+    from asvops.benchmarks.qp_peers import REGULARISATION, available_peers
+
+    rng = np.random.default_rng(opts.seed)
+    cases = [_usna_sim_case()]
     for n in (24, 100):
         cases.append((f"random {n}", random_spanning_B(rng, n), np.full(n, 25.0)))
+    peer_types, missing = available_peers()
     result = SectionResult(columns=[("case", "case"), ("sequence", "demands"), ("method", "method"),
                                     ("median_us", "med µs"), ("p99_us", "p99 µs"),
                                     ("ratio_median", "×median"), ("ratio_p99", "×p99"),
-                                    ("max_objective_gap", "Δ‖r‖²")])
+                                    ("max_objective_gap", "Δ‖r‖²"), ("extra_thrust_max_N", "+N max"),
+                                    ("extra_thrust_mean_N", "+N mean")])
     for case, B, tau_max in cases:
         radius = tau_bar_net(B, tau_max)
+        peers = [p(B, np.zeros_like(tau_max), tau_max) for p in peer_types]  # H and the bounds: once per B
         sequences = (("smooth", smooth_demands(radius, opts.samples)),
                      ("random", random_demands(rng, radius, opts.samples)))
         for seq_name, demands in sequences:
-            allocators = [Allocator(B, 0.0, tau_max, method=method) for _, method in _ALLOC_METHODS]
-            times: list[list[int]] = [[] for _ in allocators]
-            gap = [0.0 for _ in allocators]
-            for _ in range(opts.repeats):
-                for a in allocators:
-                    a.reset()
-                for t in demands:
-                    f0 = 0.0
-                    for k, a in enumerate(allocators):
-                        t0 = time.perf_counter_ns()
-                        res = a.solve(t)
-                        times[k].append(time.perf_counter_ns() - t0)
-                        f = res.residual**2
-                        if k == 0:
-                            f0 = f
-                        else:
-                            gap[k] = max(gap[k], (f - f0) / max(1.0, float(t @ t)))
-            base_med, base_p99 = _percentiles(times[0])
-            for k, (label, _) in enumerate(_ALLOC_METHODS):
-                med, p99 = _percentiles(times[k])
-                result.rows.append({"case": case, "n": int(B.shape[1]), "sequence": seq_name, "method": label,
-                                    "median_us": med, "p99_us": p99, "ratio_median": med / base_med,
-                                    "ratio_p99": p99 / base_p99, "max_objective_gap": gap[k]})
+            result.rows += _compare_allocations(case, B, tau_max, seq_name, demands, opts.repeats, peers)
 
     def row(case: str, seq: str, method: str) -> dict:
         return next(r for r in result.rows if r["case"] == case and r["sequence"] == seq and r["method"] == method)
@@ -144,11 +201,49 @@ def allocation_section(opts: BenchOptions) -> SectionResult:
                         "reference solver, then the same compiled tie-break. ×median, ×p99: time over asvops's. "
                         "Δ‖r‖²: the largest (‖Bτ−τ_net‖² − asvops's)/max(1, ‖τ_net‖²) in the run, > 0 when the "
                         "reference is worse.")
+    result.notes.append(f"daqp, quadprog: the usual single QP min ‖Bτ−τ_net‖² + {REGULARISATION:g}‖τ‖² within the "
+                        "bounds, cold-started, H and the bounds built once per configuration and the linear term of "
+                        "every demand before timing, so only the solver's call is timed (quadprog factorises H in "
+                        "it, as its default call does). +N max, +N mean: a method's total thrust Σ|τ| (Σ τ, the "
+                        "thrusters here being unidirectional) over asvops's least-thrust optimum, on the demands "
+                        "asvops meets exactly (nan: none in the sequence); below 0 where the ε‖τ‖² term leaves a "
+                        "demand a little short and saves thrust on it.")
+    for r in result.rows:
+        if r["failed"]:
+            result.notes.append(f"{r['method']} on {r['case']} {r['sequence']}: {r['failed']} calls without an "
+                                "optimum (a status other than optimal, or no solution).")
+    for name in missing:
+        result.notes.append(f"{name} is not installed (pip install {name}, or asvops[bench]): its rows are left out.")
     return result
 
 
 def _check(name: str, value: float, limit: float, at_most: bool = True) -> dict:
     return {"name": name, "value": value, "limit": limit, "ok": value <= limit if at_most else value >= limit}
+
+
+def _allocation_reference(opts: BenchOptions) -> tuple[float, str]:
+    """asvops's N=6 smooth median in µs, the allocation figure other sections' targets are relative to, and where
+    it comes from: the allocation section of this run, or (that section not run) measured here as that section
+    measures it, interleaved with the same methods (they slow asvops's calls down by what they leave in the
+    caches, so measuring asvops alone would give another figure)."""
+    earlier = opts.earlier.get("allocation")
+    if earlier is not None:
+        row = next(r for r in earlier.rows
+                   if r["case"] == "usna-sim 6" and r["sequence"] == "smooth" and r["method"] == "asvops")
+        return row["median_us"], "the allocation section's usna-sim 6 smooth median"
+    from asvops.benchmarks.qp_peers import available_peers
+
+    case, B, tau_max = _usna_sim_case()
+    peers = [p(B, np.zeros_like(tau_max), tau_max) for p in available_peers()[0]]
+    rows = _compare_allocations(case, B, tau_max, "smooth", smooth_demands(tau_bar_net(B, tau_max), opts.samples),
+                                opts.repeats, peers)
+    return rows[0]["median_us"], ("the usna-sim 6 smooth allocation median, measured in this section as the "
+                                  "allocation section measures it")
+
+
+def _either_way(value: float, reference: float) -> float:
+    """How many times apart two positive figures are, whichever is larger (1: equal)."""
+    return max(value / reference, reference / value)
 
 
 def control_section(opts: BenchOptions) -> SectionResult:
@@ -183,8 +278,12 @@ def control_section(opts: BenchOptions) -> SectionResult:
         base = base or med
         result.rows.append({"case": "usna-sim 6, paper move", "allocator": label, "median_us": med, "p99_us": p99,
                             "ratio_median": med / base})
-    result.checks = [_check("control step N=6 median µs", result.rows[0]["median_us"], 100.0)]
+    alloc_us, alloc_source = _allocation_reference(opts)
+    step_us = result.rows[0]["median_us"]
+    result.checks = [_check("control step N=6 median µs", step_us, 50.0),
+                     _check("control step N=6 median ÷ allocation N=6 median", step_us / alloc_us, 2.5)]
     result.notes.append("×median: time over the asvops step's; the baseline swaps only the allocator.")
+    result.notes.append(f"the allocation median the step is held against: {alloc_source}, {alloc_us:.1f} µs.")
     return result
 
 
@@ -205,10 +304,13 @@ def sim_section(opts: BenchOptions) -> SectionResult:
             best = r if best is None or r["wall_s"] < best["wall_s"] else best
         result.rows.append({"case": "paper-sim-move", "rate_hz": rate, "duration_s": best["duration_s"],
                             "wall_s": best["wall_s"], "speedup": best["speedup"]})
-    result.checks = [_check("sim at 10 Hz, × real time", result.rows[0]["speedup"], 200.0, at_most=False),
-                     _check("sim at 100 Hz, × real time", result.rows[1]["speedup"], 50.0, at_most=False)]
+    result.checks = [_check("sim at 10 Hz, × real time", result.rows[0]["speedup"], 1000.0, at_most=False),
+                     _check("sim at 100 Hz, × real time", result.rows[1]["speedup"], 200.0, at_most=False)]
     result.notes.append("best of --repeats runs; the plant is RK4 with 50 ms substeps.")
     return result
+
+
+CYCLE_GAP_S = 1e-3
 
 
 def recorder_section(opts: BenchOptions) -> SectionResult:
@@ -242,15 +344,16 @@ def recorder_section(opts: BenchOptions) -> SectionResult:
                 rec = Recorder(Path(tmp) / f"bench-{label[:4]}-{rep}.mcap", metadata={"mission": mission.name}) \
                     if recording else None
                 state = state0
+                commands = np.zeros(len(state0.tau), dtype=int)
                 for k, (t, inp) in enumerate(zip(ticks, inputs)):
                     t0 = time.perf_counter_ns()
                     state, out = step(params, state, inp, float(t))
-                    if rec is not None:
-                        for topic, msg in records.tick_messages(k, float(t), int(t * 1e9), float(t), inp, out, out.tau,
-                                                                np.zeros(len(out.tau), dtype=int), "bench",
-                                                                0.0, 0.0, False):
-                            rec.write(topic, int(t * 1e9) + 1, msg)
+                    if rec is not None:  # as the loop does: hand the cycle's values over, built on the writer
+                        t_ns = int(t * 1e9) + 1
+                        rec.write_later(t_ns, lambda k=k, t=float(t), t_ns=t_ns, inp=inp, out=out: records.tick_messages(
+                            k, t, t_ns, t, inp, out, out.tau, commands, "bench", 0.0, 0.0, False))
                     times.append(time.perf_counter_ns() - t0)
+                    time.sleep(CYCLE_GAP_S)  # what a loop leaves between its cycles: the writer runs then
                 if rec is not None:
                     rec.close()
                     written += rec.messages_written
@@ -258,8 +361,12 @@ def recorder_section(opts: BenchOptions) -> SectionResult:
             base = result.rows[0]["median_us"] if result.rows else med
             result.rows.append({"case": label, "median_us": med, "p99_us": p99, "ratio_median": med / base,
                                 "messages": written})
-    result.notes.append("the recording cycle builds and queues the 8 per-cycle messages; the writer thread "
-                        "serialises, compresses and syncs them meanwhile.")
+    recording = result.rows[1]
+    result.checks = [_check("cycle with recording ÷ step alone, median", recording["ratio_median"], 2.0),
+                     _check("cycle with recording p99 µs", recording["p99_us"], 1000.0)]
+    result.notes.append(f"cycles {CYCLE_GAP_S * 1e3:g} ms apart (a loop far faster than any profile's), both "
+                        "cases; the recording cycle hands its values over as the loop does, and the writer thread "
+                        "builds, serialises, compresses and syncs the 8 messages meanwhile.")
     return result
 
 
@@ -326,8 +433,12 @@ def measure_latency(rate_hz: float, seconds: float, profile_name: str = "usna-ta
         base_ns = int(run.clock.to_monotonic(0.0) * 1e9)
         to_ns = lambda t: base_ns + int(round(t * 1e9))  # noqa: E731 - the loop clock at speed 1, in ns
         ticks: dict[float, dict] = {}
-        for topic, _, msg in rec.messages([T.LOOP_INPUTS, T.LOOP_TIMING, T.MOTORS_COMMAND]):
-            if topic == T.LOOP_INPUTS:
+        alloc_s: list[float] = []  # what the dashboard shows as the allocation time, every tick
+        for topic, _, msg in rec.messages([T.LOOP_INPUTS, T.LOOP_TIMING, T.MOTORS_COMMAND, T.ALLOCATION]):
+            if topic == T.ALLOCATION:
+                if msg.get("solve_time_s") is not None:
+                    alloc_s.append(msg["solve_time_s"])
+            elif topic == T.LOOP_INPUTS:
                 t, fixes, _ = T.decode_step_inputs(msg)
                 ticks.setdefault(t, {})["fixes"] = fixes
             else:
@@ -368,11 +479,14 @@ def measure_latency(rate_hz: float, seconds: float, profile_name: str = "usna-ta
         to_loop.append((arrival_ns - gps_writes[j]) / 1e6)
         to_mock.append((max(ends) - start_ns) / 1e6)
     lat = np.array(latencies) if latencies else np.array([math.nan])
+    alloc_us = np.array(alloc_s) * 1e6 if alloc_s else np.array([math.nan])
     return {"rate_hz": rate_hz, "cycles": summary.cycles, "missed": summary.missed_cycles, "samples": len(latencies),
             "unchanged": unchanged, "median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99)),
-            "max_ms": float(np.max(lat)), **{f"{k}_{q}_ms": float(np.percentile(v, p)) if v else math.nan
-                                             for k, v in (("in", to_loop), ("wait", waits), ("out", to_mock))
-                                             for q, p in (("median", 50), ("p99", 99))}}
+            "max_ms": float(np.max(lat)), "alloc_median_us": float(np.median(alloc_us)),
+            "alloc_p99_us": float(np.percentile(alloc_us, 99)),
+            **{f"{k}_{q}_ms": float(np.percentile(v, p)) if v else math.nan
+               for k, v in (("in", to_loop), ("wait", waits), ("out", to_mock))
+               for q, p in (("median", 50), ("p99", 99))}}
 
 
 def latency_section(opts: BenchOptions) -> SectionResult:
@@ -382,14 +496,20 @@ def latency_section(opts: BenchOptions) -> SectionResult:
     result = SectionResult(columns=[("rate_hz", "loop Hz"), ("cycles", "cycles"), ("missed", "missed"),
                                     ("samples", "fixes timed"), ("median_ms", "median ms"), ("p99_ms", "p99 ms"),
                                     ("max_ms", "max ms"), ("in_p99_ms", "p99 in"), ("wait_p99_ms", "p99 wait"),
-                                    ("out_p99_ms", "p99 out")])
+                                    ("out_p99_ms", "p99 out"), ("alloc_median_us", "alloc µs")])
     for rate in (10.0, 50.0):
         result.rows.append(measure_latency(rate, seconds))
     result.checks = [_check(f"latency p99 at {r['rate_hz']:g} Hz, ms", r["p99_ms"], 5.0) for r in result.rows]
-    result.checks.append(_check("missed cycles at 50 Hz", result.rows[1]["missed"], 0))
+    result.checks += [_check(f"missed cycles at {r['rate_hz']:g} Hz", r["missed"], 0) for r in result.rows]
+    alloc_us, alloc_source = _allocation_reference(opts)
+    result.checks += [_check(f"in-loop allocation median at {r['rate_hz']:g} Hz, × bench's either way",
+                             _either_way(r["alloc_median_us"], alloc_us), 2.0) for r in result.rows]
     result.notes.append(f"{seconds:g} s of real time per rate (--samples / 50); usna-tank on AX3500s, GPS 10 Hz. "
                         "A fix is timed when it changed a command. p99 of the parts: in = mock → reader thread, wait = in the queue "
                         "until the tick, out = tick start → the command bytes at the mock.")
+    result.notes.append("alloc µs: the median solve time of the allocation in the loop, the dashboard's figure (its "
+                        f"p99 is in --json), held against {alloc_source}, {alloc_us:.1f} µs (usna-sim's six "
+                        "thrusters; usna-tank's are a similar six).")
     return result
 
 
@@ -406,7 +526,7 @@ def replay_section(opts: BenchOptions) -> SectionResult:
                                     ("cpu_s", "CPU s"), ("ticks_per_s", "ticks / s"),
                                     ("x_real_time", "× real time"), ("max_command_deviation", "max |Δ command|")])
     result.rows.append({k: r[k] for k, _ in result.columns})
-    result.checks = [_check("rerun, × real time", r["x_real_time"], 300.0, at_most=False),
+    result.checks = [_check("rerun, × real time", r["x_real_time"], 1000.0, at_most=False),
                      _check("rerun, largest command deviation", r["max_command_deviation"], 0.0)]
     result.notes.append(f"writing the recording ({r['file_bytes'] / 1e6:.0f} MB) took {r['prepare_s']:.1f} s, "
                         "not timed.")
@@ -624,6 +744,30 @@ SECTIONS: list[Section] = [
 # the command
 
 
+def run_sections(chosen: Sequence[str], opts: BenchOptions,
+                 on_progress: Callable[[Section, int, int, float | None], None] = lambda *_: None,
+                 ) -> Iterator[tuple[Section, SectionResult]]:
+    """Run the sections named in ``chosen``, in :data:`SECTIONS` order, yielding each result as it is ready; each
+    section sees the results of those before it (:attr:`BenchOptions.earlier`). ``on_progress(section, index,
+    count, elapsed_s)`` is called as each starts (``elapsed_s`` None) and ends (its wall time), ``index``
+    counting from 1 of ``count``."""
+    selected = [sec for sec in SECTIONS if sec.name in chosen]
+    done: dict[str, SectionResult] = {}
+    for index, sec in enumerate(selected, start=1):
+        on_progress(sec, index, len(selected), None)
+        t0 = time.perf_counter()
+        res = sec.run(replace(opts, earlier=dict(done)))
+        on_progress(sec, index, len(selected), time.perf_counter() - t0)
+        done[sec.name] = res
+        yield sec, res
+
+
+def _progress_line(sec: Section, index: int, count: int, elapsed_s: float | None) -> None:
+    # stderr, so that --json keeps stdout one JSON object; a section can run for minutes without printing
+    head = f"bench: {sec.name} ({index}/{count}) …"
+    write_line(sys.stderr, head if elapsed_s is None else f"{head} {elapsed_s:.1f} s")
+
+
 def _fmt(value: object) -> str:
     if isinstance(value, float):
         if value == 0.0:
@@ -654,10 +798,7 @@ def bench(
                                  param_hint="--section")
     opts = BenchOptions(samples=samples, repeats=repeats, seed=seed)
     report: dict = {"samples": samples, "repeats": repeats, "seed": seed, "sections": []}
-    for sec in SECTIONS:
-        if sec.name not in chosen:
-            continue
-        res = sec.run(opts)
+    for sec, res in run_sections(chosen, opts, _progress_line):
         report["sections"].append({"name": sec.name, "title": sec.title, "rows": res.rows, "checks": res.checks,
                                    "notes": res.notes})
         if as_json:

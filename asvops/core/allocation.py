@@ -769,6 +769,8 @@ class Allocator:
         self._fw = np.zeros(_FW_LEN)
         self._fw[_FW_SCALEB] = float(np.sum(self._bn * np.maximum(np.abs(lo), np.abs(hi))))
         self._sat = np.zeros(n, dtype=np.bool_)
+        self._t_in = np.zeros(3)
+        self._returned: np.ndarray | None = None
         self._ref = None
         if method == "clarabel":
             self._ref = _ClarabelStage1(B, lo, hi, self.tol)
@@ -818,13 +820,19 @@ class Allocator:
         t_start = time.perf_counter_ns()
         t = tau_net
         # fast path: a float64 (3,) array as the kernel was compiled for (contiguous, writeable: numba types a
-        # read-only array differently and would compile again); anything else is converted once
-        if not (type(t) is np.ndarray and t.shape == (3,) and t.dtype == np.float64
-                and (flags := t.flags).c_contiguous and flags.writeable):
+        # read-only array differently and would compile again), or one copied into the allocator's own (a
+        # controller's read-only τ_net); anything else is converted once
+        if type(t) is np.ndarray and t.shape == (3,) and t.dtype == np.float64:
+            if not ((flags := t.flags).c_contiguous and flags.writeable):
+                t = self._t_in
+                t[:] = tau_net
+        else:
             t = np.array(as_array(tau_net, "tau_net", (3,), finite=False), dtype=np.float64, order="C")
         if tau0 is not None:
-            if not (type(tau0) is np.ndarray and tau0.shape == (self.n,) and tau0.dtype == np.float64
-                    and math.isfinite(tau0.sum())):  # the loop's own previous τ passes this cheaply
+            # the τ this allocator returned last is read-only, so still finite and in shape: no check
+            if tau0 is not self._returned and not (
+                    type(tau0) is np.ndarray and tau0.shape == (self.n,) and tau0.dtype == np.float64
+                    and math.isfinite(tau0.sum())):
                 tau0 = as_array(tau0, "tau0", (self.n,))
             self._tau[:] = tau0  # a non-finite τ_net is refused by the kernel (InputError below)
         elif not self.warm_start:
@@ -857,8 +865,15 @@ class Allocator:
         else:
             status = self._status(rc)
         fw = self._fw
-        return AllocationResult(tau.copy(), fw[_FW_ACH:_FW_ACH + 3].copy(), float(fw[_FW_RES]), self._sat.copy(),
-                                int(iw[_ITER]), status, (time.perf_counter_ns() - t_start) * 1e-9)
+        return AllocationResult(self._hand_out(tau), fw[_FW_ACH:_FW_ACH + 3].copy(), float(fw[_FW_RES]),
+                                self._sat.copy(), int(iw[_ITER]), status, (time.perf_counter_ns() - t_start) * 1e-9)
+
+    def _hand_out(self, tau: np.ndarray) -> np.ndarray:
+        """A read-only copy of ``tau`` for the result, remembered: passed back as ``tau0`` it needs no check."""
+        out = tau.copy()
+        out.setflags(write=False)
+        self._returned = out
+        return out
 
     def _solve_weighted(self, t: np.ndarray, tau0: np.ndarray | None, cap: int, t_start: int) -> AllocationResult:
         w, self.weights = self.weights, None  # solve the weighted problem through the plain path
@@ -892,8 +907,8 @@ class Allocator:
                      _MODE_TIEBREAK, cap, cap)
         status = ref_status if rc == _RC_OPTIMAL or ref_status != "optimal" else self._status(rc)
         fw = self._fw
-        return AllocationResult(tau.copy(), fw[_FW_ACH:_FW_ACH + 3].copy(), float(fw[_FW_RES]), self._sat.copy(),
-                                int(ref_iter + self._iw[_ITER]), status,
+        return AllocationResult(self._hand_out(tau), fw[_FW_ACH:_FW_ACH + 3].copy(), float(fw[_FW_RES]),
+                                self._sat.copy(), int(ref_iter + self._iw[_ITER]), status,
                                 (time.perf_counter_ns() - t_start) * 1e-9)
 
 

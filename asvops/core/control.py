@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from asvops.core._checks import as_array
 from asvops.core.model import RigidBody, wrap_angle
@@ -56,6 +57,57 @@ def _floats3(x: Any, name: str) -> tuple[float, float, float]:
     return a, b, c
 
 
+@njit(cache=True)
+def _law(dx, dy, psi, ep2, u, v, r, xd1, yd1, psid1, xd2, yd2, psid2, dt, adapt, f, dh, out, d_next
+         ):  # pragma: no cover - compiled
+    """The law (20) and, if ``adapt``, the update (19), compiled: ``f`` is ControllerParams._packed, ``dh`` d̂;
+    writes [τ_net, e_p, e_ν, e] into the rows of ``out`` (4, 3) and the next d̂ into ``d_next`` (10,). The
+    arithmetic is in plain float maths, in the order written (numba keeps it: no fastmath)."""
+    m_u, m_v, m_rv, I_r = f[0], f[1], f[2], f[3]
+    kp0, kp1, kp2, k0, k1, k2 = f[4], f[5], f[6], f[7], f[8], f[9]
+    c, s = math.cos(psi), math.sin(psi)
+    # e_p = Rᵀ(ψ)(p − p_d), heading error wrapped (§3)
+    ep0, ep1 = c * dx + s * dy, -s * dx + c * dy  # ep2 wrapped by the caller
+    # Rᵀṗ_d, Rᵀp̈_d
+    w0, w1, w2 = c * xd1 + s * yd1, -s * xd1 + c * yd1, psid1
+    a0, a1, a2 = c * xd2 + s * yd2, -s * xd2 + c * yd2, psid2
+    # e_ν = ν − Rᵀṗ_d;  e = e_ν + K_p e_p  (13)
+    en0, en1, en2 = u - w0, v - w1, r - w2
+    e0, e1, e2 = en0 + kp0 * ep0, en1 + kp1 * ep1, en2 + kp2 * ep2
+    # bracket = S(r)Rᵀṗ_d − K_p S(r) e_p − Rᵀp̈_d + K_p e_ν, with S(r)w = [−r w1, r w0, 0]
+    b0 = -r * w1 + kp0 * r * ep1 - a0 + kp0 * en0
+    b1 = r * w0 - kp1 * r * ep0 - a1 + kp1 * en1
+    b2 = -a2 + kp2 * en2
+    # C(ν)ν (3)
+    ca, cb = m_v * v + m_rv * r, m_u * u
+    # V(ν)d̂ (9)
+    au, av = abs(u), abs(v)
+    avv, avr = av * v, av * r
+    vd0 = dh[0] * u + dh[5] * au * u
+    vd1 = dh[1] * v + dh[2] * r + dh[6] * avv + dh[7] * avr
+    vd2 = dh[3] * v + dh[4] * r + dh[8] * avv + dh[9] * avr
+    # τ_net (20)
+    t0 = -ca * r + vd0 - m_u * b0 - ep0 - k0 * e0
+    t1 = cb * r + vd1 - (m_v * b1 + m_rv * b2) - ep1 - k1 * e1
+    t2 = ca * u - cb * v + vd2 - (m_rv * b1 + I_r * b2) - ep2 - k2 * e2
+
+    out[0, 0], out[0, 1], out[0, 2] = t0, t1, t2
+    out[1, 0], out[1, 1], out[1, 2] = ep0, ep1, ep2
+    out[2, 0], out[2, 1], out[2, 2] = en0, en1, en2
+    out[3, 0], out[3, 1], out[3, 2] = e0, e1, e2
+    if adapt:
+        # Vᵀ(ν) e, component by component of the regressor (9)
+        vte = (u * e0, v * e1, r * e1, v * e2, r * e2, au * u * e0, avv * e1, avr * e1, avv * e2, avr * e2)
+        for j in range(10):
+            dj, gj, bj = dh[j], f[10 + j], f[20 + j]
+            rate = -gj * vte[j]
+            # Proj (19): no motion out of [0, d̄] from a bound; the clip catches an Euler overshoot
+            if (rate > 0.0 and dj >= bj) or (rate < 0.0 and dj <= 0.0):
+                rate = 0.0
+            nj = dj + dt * rate
+            d_next[j] = 0.0 if nj < 0.0 else (bj if nj > bj else nj)
+
+
 @dataclass(frozen=True, eq=False)  # holds arrays: compared by identity
 class ControllerParams:
     """Fixed parameters of the adaptive tracking law (20) and the update (19).
@@ -71,7 +123,7 @@ class ControllerParams:
     K: np.ndarray
     Gamma: np.ndarray
     d_bar: np.ndarray
-    _f: tuple = field(init=False, repr=False, compare=False)
+    _packed: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         K_p = _readonly(as_array(self.K_p, "K_p", (3,)).copy())
@@ -91,11 +143,14 @@ class ControllerParams:
         object.__setattr__(self, "Gamma", Gamma)
         object.__setattr__(self, "d_bar", d_bar)
         b = self.body
-        object.__setattr__(self, "_f", (b.m_u, b.m_v, b.m_rv, b.I_r, tuple(K_p.tolist()), tuple(K.tolist()),
-                                        tuple(Gamma.tolist()), tuple(d_bar.tolist())))
+        packed = np.concatenate(([b.m_u, b.m_v, b.m_rv, b.I_r], K_p, K, Gamma, d_bar))  # what _law reads
+        object.__setattr__(self, "_packed", _readonly(packed))
+        # compile (or load from numba's cache) now, not on the loop's first tick
+        _law(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.1, True, self._packed,
+             _readonly(np.zeros(10)), np.empty((4, 3)), np.empty(10))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ControllerState:
     """Everything the controller remembers between cycles: the drag estimate d̂ (10,), within [0, d̄]."""
 
@@ -128,7 +183,7 @@ def initial_state(params: ControllerParams, d_hat0: Any) -> ControllerState:
     return ControllerState(d0.copy())
 
 
-@dataclass(frozen=True, eq=False)  # holds arrays: compared by identity
+@dataclass(frozen=True, eq=False, slots=True)  # holds arrays: compared by identity
 class ControlOutput:
     """One control cycle: the net force τ_net (3,) (N, N, N·m), the errors e_p, e_ν, e (3,) of (13), the drag
     estimate d̂ (10,) *after* this cycle's update (the one the next cycle uses), and whether it adapted."""
@@ -149,69 +204,34 @@ def control_step(params: ControllerParams, state: ControllerState, p: Any, nu: A
     ``p_d_ddot`` (each (3,), inertial), e.g. a :class:`asvops.core.trajectory.ReferenceSample`. τ_net is computed
     with the current d̂ by (20); then d̂ ← clip(d̂ + dt·Proj(−Γ Vᵀ(ν) e), 0, d̄) by (19), unless ``freeze``.
     """
-    x, y, psi = _floats3(p, "p")
-    u, v, r = _floats3(nu, "nu")
-    xd, yd, psid = _floats3(ref.p_d, "p_d")
-    xd1, yd1, psid1 = _floats3(ref.p_d_dot, "p_d_dot")
-    xd2, yd2, psid2 = _floats3(ref.p_d_ddot, "p_d_ddot")
-    dt = float(dt)
+    try:  # the loop's own estimate and reference: (3,) float arrays, unpacked at once (the hot path)
+        x, y, psi = p.tolist()
+        u, v, r = nu.tolist()
+        xd, yd, psid = ref.p_d.tolist()
+        xd1, yd1, psid1 = ref.p_d_dot.tolist()
+        xd2, yd2, psid2 = ref.p_d_ddot.tolist()
+        fast = type(x) is float and type(xd2) is float and math.isfinite(x + y + psi + u + v + r + xd + yd + psid
+                                                                         + xd1 + yd1 + psid1 + xd2 + yd2 + psid2)
+    except (AttributeError, TypeError, ValueError):
+        fast = False
+    if not fast:  # anything else is checked and converted, with the argument named in the error
+        x, y, psi = _floats3(p, "p")
+        u, v, r = _floats3(nu, "nu")
+        xd, yd, psid = _floats3(ref.p_d, "p_d")
+        xd1, yd1, psid1 = _floats3(ref.p_d_dot, "p_d_dot")
+        xd2, yd2, psid2 = _floats3(ref.p_d_ddot, "p_d_ddot")
+    if type(dt) is not float:
+        dt = float(dt)
     if not (dt >= 0.0 and math.isfinite(dt)):
         raise InputError(f"dt: expected a finite time step >= 0 s, got {dt!r}")
-    m_u, m_v, m_rv, I_r, (kp0, kp1, kp2), (k0, k1, k2), gam, dbar = params._f
-    dh = state.d_hat.tolist()
-
-    c, s = math.cos(psi), math.sin(psi)
-    # e_p = Rᵀ(ψ)(p − p_d), heading error wrapped (§3)
-    dx, dy = x - xd, y - yd
-    ep0, ep1, ep2 = c * dx + s * dy, -s * dx + c * dy, wrap_angle(psi - psid)
-    # Rᵀṗ_d, Rᵀp̈_d
-    w0, w1, w2 = c * xd1 + s * yd1, -s * xd1 + c * yd1, psid1
-    a0, a1, a2 = c * xd2 + s * yd2, -s * xd2 + c * yd2, psid2
-    # e_ν = ν − Rᵀṗ_d;  e = e_ν + K_p e_p  (13)
-    en0, en1, en2 = u - w0, v - w1, r - w2
-    e0, e1, e2 = en0 + kp0 * ep0, en1 + kp1 * ep1, en2 + kp2 * ep2
-    # bracket = S(r)Rᵀṗ_d − K_p S(r) e_p − Rᵀp̈_d + K_p e_ν, with S(r)w = [−r w1, r w0, 0]
-    b0 = -r * w1 + kp0 * r * ep1 - a0 + kp0 * en0
-    b1 = r * w0 - kp1 * r * ep0 - a1 + kp1 * en1
-    b2 = -a2 + kp2 * en2
-    # C(ν)ν (3)
-    ca, cb = m_v * v + m_rv * r, m_u * u
-    # V(ν)d̂ (9)
-    au, av = abs(u), abs(v)
-    avv, avr = av * v, av * r
-    vd0 = dh[0] * u + dh[5] * au * u
-    vd1 = dh[1] * v + dh[2] * r + dh[6] * avv + dh[7] * avr
-    vd2 = dh[3] * v + dh[4] * r + dh[8] * avv + dh[9] * avr
-    # τ_net (20)
-    t0 = -ca * r + vd0 - m_u * b0 - ep0 - k0 * e0
-    t1 = cb * r + vd1 - (m_v * b1 + m_rv * b2) - ep1 - k1 * e1
-    t2 = ca * u - cb * v + vd2 - (m_rv * b1 + I_r * b2) - ep2 - k2 * e2
-
     adapt = not freeze and dt > 0.0
-    if adapt:
-        # Vᵀ(ν) e, component by component of the regressor (9)
-        vte = (u * e0, v * e1, r * e1, v * e2, r * e2, au * u * e0, avv * e1, avr * e1, avv * e2, avr * e2)
-        new = []
-        for j in range(10):
-            dj, bj = dh[j], dbar[j]
-            rate = -gam[j] * vte[j]
-            # Proj (19): no motion out of [0, d̄] from a bound; the clip catches an Euler overshoot
-            if (rate > 0.0 and dj >= bj) or (rate < 0.0 and dj <= 0.0):
-                rate = 0.0
-            nj = dj + dt * rate
-            new.append(0.0 if nj < 0.0 else (bj if nj > bj else nj))
-        next_state = _trusted_state(_readonly(np.array(new)))
-    else:
-        next_state = state
-    out = ControlOutput(
-        tau_net=_readonly(np.array((t0, t1, t2))),
-        e_p=_readonly(np.array((ep0, ep1, ep2))),
-        e_nu=_readonly(np.array((en0, en1, en2))),
-        e=_readonly(np.array((e0, e1, e2))),
-        d_hat=next_state.d_hat,
-        adapted=adapt,
-    )
-    return next_state, out
+    out = np.empty((4, 3))
+    d_next = np.empty(10)  # always a fresh writable array: one compiled signature, whatever the call
+    _law(x - xd, y - yd, psi, wrap_angle(psi - psid), u, v, r, xd1, yd1, psid1, xd2, yd2, psid2, dt, adapt,
+         params._packed, state.d_hat, out, d_next)
+    next_state = _trusted_state(_readonly(d_next)) if adapt else state
+    rows = _readonly(out)  # τ_net, e_p, e_ν, e: one allocation, its rows the outputs
+    return next_state, ControlOutput(rows[0], rows[1], rows[2], rows[3], next_state.d_hat, adapt)
 
 
 class AdaptiveController:

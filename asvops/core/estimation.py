@@ -55,7 +55,7 @@ class UpdateResult(str, Enum):
     STALE = "stale"  # older than what the estimator already used; ignored
 
 
-@dataclass(frozen=True, eq=False)  # holds arrays: compared by identity
+@dataclass(frozen=True, eq=False, slots=True)  # holds arrays: compared by identity
 class StateEstimate:
     """The estimate at time ``t``: pose p = [x, y, ψ] (m, m, rad; ψ in (−π, π]), body velocity ν = [u, v, r],
     inertial rates ṗ = [ẋ, ẏ, ψ̇], the covariance of (x, y, ẋ, ẏ, ψ, r) (6, 6) or None, and the ages (s) of
@@ -89,9 +89,9 @@ def _finite(name: str, *values: float) -> None:
 def _make_estimate(t: float, x: float, y: float, psi: float, xd: float, yd: float, r: float,
                    cov: np.ndarray | None, t_pos: float, t_hdg: float) -> StateEstimate:
     c, s = math.cos(psi), math.sin(psi)
-    return StateEstimate(t=t, p=np.array((x, y, psi)), nu=np.array((c * xd + s * yd, -s * xd + c * yd, r)),
-                         p_dot=np.array((xd, yd, r)), cov=cov, position_age=max(0.0, t - t_pos),
-                         heading_age=max(0.0, t - t_hdg))
+    rows = np.array(((x, y, psi), (c * xd + s * yd, -s * xd + c * yd, r), (xd, yd, r)))  # p, ν, ṗ: one allocation
+    return StateEstimate(t, rows[0], rows[1], rows[2], cov, t - t_pos if t > t_pos else 0.0,
+                         t - t_hdg if t > t_hdg else 0.0)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -112,7 +112,7 @@ class LowPassParams:
             raise InputError(f"rate_cutoff_hz: expected a positive frequency or None, got {self.rate_cutoff_hz!r}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class LowPassState:
     """Last fix (t_pos, x, y) with the filtered velocity (vx, vy); last heading (t_hdg, psi) with the filtered
     yaw rate r. ``t_pos``/``t_hdg`` are None until the first of each arrives."""
@@ -131,7 +131,8 @@ def lowpass_update_position(params: LowPassParams, state: LowPassState, t: float
                             east: float) -> tuple[LowPassState, UpdateResult]:
     """Backward difference (x_k − x_{k−1})/Δt, then v ← v + α(v_raw − v), α = 1 − exp(−2π f_c Δt)."""
     t, north, east = float(t), float(north), float(east)
-    _finite("position", t, north, east)
+    if not math.isfinite(t + north + east):  # one test for the three (an infinity or a NaN spoils the sum)
+        _finite("position", t, north, east)
     if state.t_pos is None:
         return replace(state, t_pos=t, x=north, y=east, vx=0.0, vy=0.0), UpdateResult.INITIALISED
     dt = t - state.t_pos
@@ -147,7 +148,8 @@ def lowpass_update_heading(params: LowPassParams, state: LowPassState, t: float,
                            psi: float) -> tuple[LowPassState, UpdateResult]:
     """Backward difference wrap(ψ_k − ψ_{k−1})/Δt of the heading, then the same low-pass."""
     t, psi = float(t), float(psi)
-    _finite("heading", t, psi)
+    if not math.isfinite(t + psi):
+        _finite("heading", t, psi)
     psi = wrap_angle(psi)
     if state.t_hdg is None:
         return replace(state, t_hdg=t, psi=psi, r=0.0), UpdateResult.INITIALISED
@@ -229,7 +231,7 @@ class KalmanParams:
             raise InputError(f"reset_after: expected an integer >= 1, got {self.reset_after!r}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class GateCounts:
     """Measurements of one kind: accepted, rejected by the gate, the current run of consecutive rejections,
     the restarts that run has forced, and the latest rejected measurement (t, value…) of the current run,
@@ -248,7 +250,7 @@ Axis = tuple[float, float, float, float, float]
 _EMPTY: Axis = (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class KalmanState:
     """The filter's memory: the translational blocks ``ax`` (x, ẋ) and ``ay`` (y, ẏ) valid at ``t_pos``, the
     heading block ``hd`` (ψ, r) valid at ``t_hdg`` (None until initialised), and the gate counters."""
@@ -301,7 +303,8 @@ def kalman_update_position(params: KalmanParams, state: KalmanState, t: float, n
                            east: float) -> tuple[KalmanState, UpdateResult]:
     """Predict (x, y, ẋ, ẏ) to t and update with the fix, unless it fails the gate."""
     t, north, east = float(t), float(north), float(east)
-    _finite("position", t, north, east)
+    if not math.isfinite(t + north + east):  # one test for the three (an infinity or a NaN spoils the sum)
+        _finite("position", t, north, east)
     var = params.sigma_pos**2
     v0 = params.sigma_speed0**2
     if state.t_pos is None:
@@ -333,7 +336,8 @@ def kalman_update_heading(params: KalmanParams, state: KalmanState, t: float,
                           psi: float) -> tuple[KalmanState, UpdateResult]:
     """Predict (ψ, r) to t and update with the heading (innovation wrapped), unless it fails the gate."""
     t, psi = float(t), float(psi)
-    _finite("heading", t, psi)
+    if not math.isfinite(t + psi):
+        _finite("heading", t, psi)
     var = params.sigma_psi**2
     r0 = params.sigma_rate0**2
     psi = wrap_angle(psi)
@@ -364,12 +368,16 @@ def kalman_estimate(params: KalmanParams, state: KalmanState, t: float) -> State
     if state.t_pos is None or state.t_hdg is None:
         return None
     t = float(t)
-    ax = _predict(state.ax, max(0.0, t - state.t_pos), params.q_pos)
-    ay = _predict(state.ay, max(0.0, t - state.t_pos), params.q_pos)
-    hd = _predict(state.hd, max(0.0, t - state.t_hdg), params.q_psi)
-    cov = np.zeros((6, 6))
-    for (i, j), a in (((0, 2), ax), ((1, 3), ay), ((4, 5), hd)):
-        cov[i, i], cov[i, j], cov[j, i], cov[j, j] = a[2], a[3], a[3], a[4]
+    dt_pos = t - state.t_pos if t > state.t_pos else 0.0
+    dt_hdg = t - state.t_hdg if t > state.t_hdg else 0.0
+    ax = _predict(state.ax, dt_pos, params.q_pos)
+    ay = _predict(state.ay, dt_pos, params.q_pos)
+    hd = _predict(state.hd, dt_hdg, params.q_psi)
+    _, _, x00, x01, x11 = ax
+    _, _, y00, y01, y11 = ay
+    _, _, h00, h01, h11 = hd
+    cov = np.array(((x00, 0.0, x01, 0.0, 0.0, 0.0), (0.0, y00, 0.0, y01, 0.0, 0.0), (x01, 0.0, x11, 0.0, 0.0, 0.0),
+                    (0.0, y01, 0.0, y11, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, h00, h01), (0.0, 0.0, 0.0, 0.0, h01, h11)))
     return _make_estimate(t, ax[0], ay[0], wrap_angle(hd[0]), ax[1], ay[1], hd[1], cov, state.t_pos, state.t_hdg)
 
 

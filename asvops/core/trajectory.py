@@ -325,7 +325,7 @@ class Waypoint:
         object.__setattr__(self, "hold", hold)
 
 
-@dataclass(frozen=True, eq=False)  # holds arrays: compared by identity
+@dataclass(frozen=True, eq=False, slots=True)  # holds arrays: compared by identity
 class ReferenceSample:
     """The reference at time t: p_d, ṗ_d, p̈_d (3,), inertial (m, m/s, m/s²; rad, rad/s, rad/s²)."""
 
@@ -335,7 +335,7 @@ class ReferenceSample:
     p_d_ddot: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Phase:
     """Where a mission is at time t: ``kind`` "leg" (moving to waypoint ``index``), "hold" (at waypoint
     ``index``) or "done" (holding the last pose), out of ``count`` waypoints; ``t_start``/``t_end`` of the
@@ -368,6 +368,7 @@ class Reference:
     holds: tuple[float, ...]
     _starts: list = field(init=False, repr=False, compare=False)
     _segs: list = field(init=False, repr=False, compare=False)
+    _phases: list = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if len(self.legs) == 0 or len(self.legs) != len(self.holds):
@@ -389,6 +390,10 @@ class Reference:
         segs.append((_DONE, len(self.legs) - 1, t, math.inf, ex, ey, ep))
         object.__setattr__(self, "_starts", starts)
         object.__setattr__(self, "_segs", segs)
+        kinds = ("leg", "hold", "done")
+        object.__setattr__(self, "_phases", [  # one Phase per segment, made once: phase(t) only looks it up
+            Phase(kinds[seg[0]], seg[1], len(self.legs), seg[2], starts[i + 1] if i + 1 < len(starts) else math.inf)
+            for i, seg in enumerate(segs)])
 
     @property
     def duration(self) -> float:
@@ -422,17 +427,13 @@ class Reference:
 
     def sample(self, t: float) -> ReferenceSample:
         """p_d(t), ṗ_d(t), p̈_d(t) as a :class:`ReferenceSample`."""
-        f = self.evaluate(t)
-        return ReferenceSample(t, np.array(f[0:3]), np.array(f[3:6]), np.array(f[6:9]))
+        rows = np.array(self.evaluate(t)).reshape(3, 3)  # p_d, ṗ_d, p̈_d: one allocation, its rows the three
+        return ReferenceSample(t, rows[0], rows[1], rows[2])
 
     def phase(self, t: float) -> Phase:
         """The mission phase at time ``t`` (leg k of n / holding at waypoint k / done)."""
         i = bisect.bisect_right(self._starts, t) - 1
-        i = i if i > 0 else 0
-        seg = self._segs[i]
-        kind = ("leg", "hold", "done")[seg[0]]
-        t_end = self._starts[i + 1] if i + 1 < len(self._starts) else math.inf
-        return Phase(kind, seg[1], len(self.legs), seg[2], t_end)
+        return self._phases[i if i > 0 else 0]
 
 
 def plan_reference(limits: VesselLimits, start: Any, waypoints: Sequence[Waypoint], method: str = "feasible",

@@ -1,7 +1,8 @@
 """The run recorder: one MCAP file per run, written by a thread behind a bounded queue.
 
 :meth:`Recorder.write` never blocks and never raises for I/O: it hands ``(topic, log time, dict)`` to a
-``queue.Queue`` with ``put_nowait``; when the queue is full the message is dropped and counted, and the count is
+``queue.Queue`` with ``put_nowait``; :meth:`Recorder.write_later` hands over instead a function that builds a
+cycle's messages from the loop's own (immutable) values, so that building them costs the loop nothing; when the queue is full the message is dropped and counted, and the count is
 written as a warning on ``/events`` as soon as the writer catches up (and in the summary). The writer thread
 serialises each dict (compact JSON), registers the schema and channel of a topic on first use and writes with
 the ``mcap`` library.
@@ -60,6 +61,7 @@ DEFAULT_REORDER_WINDOW_S = 0.25
 """Log time a message is held for older ones: a loop cycle's messages are stamped with its tick but handed over
 after its step (≤ a few ms); a reader thread's bytes are stamped as they are read."""
 _STOP = object()
+_BUILD = object()  # the topic of a write_later item: its message is the function that builds the messages
 _SEPARATORS = (",", ":")
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
@@ -297,6 +299,13 @@ class Recorder:
             self._dropped += 1
         return False
 
+    def write_later(self, log_time_ns: int, build: Callable[[], Iterable[tuple[str, dict]]]) -> bool:
+        """Hand over ``build``, called on the writer thread, whose ``(topic, message)`` pairs are all recorded at
+        ``log_time_ns``; never blocks. ``build`` must only read values nobody changes any more (the step's frozen
+        outputs). If it raises, its messages are lost, counted as rejected, with an error on ``/events``. False
+        if it was dropped (queue full, recorder failed or closed): a dropped build counts as one message."""
+        return self.write(_BUILD, log_time_ns, build)
+
     def event(self, level: int | str, text: str, log_time_ns: int | None = None, **kw: Any) -> bool:
         """Write a ``foxglove.Log`` on ``/events`` (``kw``: name, file, line)."""
         t = self._clock() if log_time_ns is None else log_time_ns
@@ -421,7 +430,24 @@ class Recorder:
             self._topic_of[cid] = topic
         return cid
 
+    def _build(self, log_time: Any, build: Any) -> None:
+        try:
+            messages = list(build())
+        except Exception as exc:  # the builder is the loop's code, not the disk: count it, say it once, go on
+            self._rejected += 1
+            if "build" not in self._complained:
+                self._complained.add("build")
+                text = f"a cycle's messages could not be built ({type(exc).__name__}: {exc}); they are missing"
+                log.error("recording %s: %s", self._where, text)
+                self._write_one(T.EVENTS, log_time, T.log_message(log_time, "error", text, name="asvops.recording"))
+            return
+        for topic, message in messages:
+            self._write_one(topic, log_time, message)
+
     def _write_one(self, topic: Any, log_time: Any, message: Any, publish_time: Any = None) -> None:
+        if topic is _BUILD:
+            self._build(log_time, message)
+            return
         cid = self._channel(topic) if isinstance(topic, str) else None
         if cid is None:
             self._complain(f"topic {topic!r}", f"unknown topic {topic!r}: messages on it are not recorded")

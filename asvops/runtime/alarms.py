@@ -42,7 +42,7 @@ class AlarmLimits:
     rearm_s: float = REARM_S
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class AlarmState:
     """Which warnings are on, since when the error has been above an abort limit, since when the demand has
     gone unmet."""
@@ -110,4 +110,8 @@ def check_alarms(limits: AlarmLimits, state: AlarmState, t: float, tr: float, di
         events.append(("warning", f"thrust limit: the demand has exceeded what the thrusters can give for "
                                   f"{t - unmet_since:.1f} s (limit {limits.saturation_s:g} s)")
                       if sat else ("info", "thrust limit: the demand is met again"))
+    if (pos, hdg, sat, since, unmet_since, disarmed) == (state.position_warning, state.heading_warning,
+                                                         state.saturation_warning, state.over_abort_since,
+                                                         state.unmet_since, state.disarmed_since):
+        return state, events, abort  # most ticks: nothing changed, nothing to make
     return AlarmState(pos, hdg, sat, since, unmet_since, disarmed), events, abort

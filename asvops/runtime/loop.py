@@ -850,31 +850,45 @@ class MissionRun:
 
     def _record_tick(self, index: int, tick: float, started: float, inputs: Inputs, out: StepOutput,
                      tau: np.ndarray, commands: np.ndarray, step_s: float, jitter: float, overrun: bool) -> None:
-        for topic, message in records.tick_messages(index, tick, self._ns(tick), started, inputs, out, tau, commands,
-                                                    self.config.ports.wiring, step_s, jitter, overrun):
-            self._write(topic, tick, message)
-        self._record_view(tick, out=out, tau=tau)
+        """A cycle's messages, built on the recorder's thread from the cycle's own values: the inputs and the
+        step's output are frozen, ``tau`` and ``commands`` are not changed after the cycle."""
         self._command_seq = index + 1
-
-    def _record_view(self, t: float, *, out: StepOutput | None = None, tau=None, plan=None,
-                     station_keeping: bool = False) -> None:
-        """The Map's and the 3D panel's channels (asvops.runtime.views): a plan's, from the pose ``plan`` (to
-        the waypoints from self._first on), or a tick's. They only show the run: if they fail, they are
-        switched off with an event, and the run goes on."""
-        if self._view is False:
+        if self.recorder is None:
             return
+        t_ns, wiring = self._ns(tick), self.config.ports.wiring
+
+        def build() -> list:
+            return [*records.tick_messages(index, tick, t_ns, started, inputs, out, tau, commands, wiring, step_s,
+                                           jitter, overrun), *self._view_messages(tick, t_ns, out=out, tau=tau)]
+
+        self.recorder.write_later(t_ns, build)
+
+    def _record_view(self, t: float, *, plan=None, station_keeping: bool = False) -> None:
+        """The Map's and the 3D panel's channels of a plan, from the pose ``plan`` (to the waypoints from
+        self._first on), built on the recorder's thread like a tick's."""
+        if self.recorder is None:
+            return
+        t_ns, first = self._ns(t), self._first
+        self.recorder.write_later(t_ns, lambda: self._view_messages(t, t_ns, plan=plan, first=first,
+                                                                    station_keeping=station_keeping))
+
+    def _view_messages(self, t: float, t_ns: int, *, out: StepOutput | None = None, tau=None, plan=None,
+                       first: int = 0, station_keeping: bool = False) -> list:
+        """The Map's and the 3D panel's messages (asvops.runtime.views), on the recorder's thread only. They only
+        show the run: if they fail, they are switched off with an event, and the run goes on."""
+        if self._view is False:
+            return []
         try:
             if self._view is None:
                 self._view = RunView(self.config.profile, self.config.mission, self.frame)
-            msgs = (self._view.plan(self._ns(t), plan, self._first, station_keeping) if plan is not None
-                    else self._view.tick(t, self._ns(t), out, tau))
+            return (self._view.plan(t_ns, plan, first, station_keeping) if plan is not None
+                    else self._view.tick(t, t_ns, out, tau))
         except Exception as exc:
             self._view = False
-            self._event("warning", f"the map and 3D view channels failed ({type(exc).__name__}: {exc}) and are "
-                        "switched off; the run goes on", t)
-            return
-        for topic, message in msgs:
-            self._write(topic, t, message)
+            text = (f"the map and 3D view channels failed ({type(exc).__name__}: {exc}) and are switched off; "
+                    "the run goes on")
+            log.warning("%s", text)
+            return [(records.EVENTS, records.event(t_ns, "warning", text))]
 
     def _update_status(self, out: StepOutput, gps_info: str, jitter: float, step_s: float, missed: int,
                        faults: list[str]) -> None:

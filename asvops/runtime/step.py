@@ -103,7 +103,7 @@ class StepParams:
     alarms: AlarmLimits = AlarmLimits()
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, slots=True)
 class StepState:
     """What the step remembers between ticks."""
 
@@ -117,7 +117,7 @@ class StepState:
     alarms: AlarmState = NO_ALARMS
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, slots=True)
 class StepOutput:
     """One tick's results. ``tau`` is what goes to the thrusters (zeros whenever ``hold`` or ``abort``)."""
 
@@ -206,8 +206,10 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
                 f"(limit {params.max_frozen_heading_s:g} s)")
     if hold is None and inputs.hold is not None:
         hold = inputs.hold
-    if estimate is not None and math.hypot(estimate.p[0], estimate.p[1]) > params.geofence_radius_m:
-        abort = (f"left the geofence: {math.hypot(estimate.p[0], estimate.p[1]):.1f} m from the origin "
+    if estimate is not None:
+        px, py, ppsi = estimate.p.tolist()
+    if estimate is not None and math.hypot(px, py) > params.geofence_radius_m:
+        abort = (f"left the geofence: {math.hypot(px, py):.1f} m from the origin "
                  f"(limit {params.geofence_radius_m:g} m)")
     elif tr > params.time_limit_s:
         abort = f"mission time limit of {params.time_limit_s:g} s exceeded"
@@ -236,9 +238,9 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
     if hold is None and state.hold is not None and state.t_prev is not None:
         alarms = after_hold(alarms, t)  # thrust resumes: what drifted meanwhile is not a tracking failure
     if estimate is not None and hold is None and abort is None and allocation is not None and inputs.manual is None:
-        e = estimate.p - reference.p_d
-        alarms, alarm_events, abort = check_alarms(params.alarms, alarms, t, tr, math.hypot(e[0], e[1]),
-                                                   abs(wrap_angle(float(e[2]))),
+        xd, yd, psid = reference.p_d.tolist()
+        alarms, alarm_events, abort = check_alarms(params.alarms, alarms, t, tr, math.hypot(px - xd, py - yd),
+                                                   abs(wrap_angle(ppsi - psid)),
                                                    allocation.residual > params.unattainable_residual)
         events.extend(alarm_events)
     if hold is not None or abort is not None or allocation is None:
@@ -255,6 +257,5 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
         events.append(("error", f"abort: {abort}"))
 
     new_state = StepState(est, ctrl_state, tau_prev, t, hold, fix_problem, run, alarms)
-    return new_state, StepOutput(t=t, tau=tau, estimate=estimate, reference=reference, phase=phase,
-                                 control=control, allocation=allocation, hold=hold, abort=abort,
-                                 events=tuple(events), fixes_rejected=rejected, adapted=adapted)
+    return new_state, StepOutput(t, tau, estimate, reference, phase, control, allocation, hold, abort,
+                                 tuple(events), rejected, adapted)

@@ -459,3 +459,32 @@ def test_sigkill_loses_at_most_about_one_flush_interval(tmp_path):
         losses.append(lost_s)
         assert lost_s < 1.5, (path, r.salvage_note, last_tick, len(ticks))
     print("seconds lost before SIGKILL (from the last handed-over time printed):", [f"{x:.2f}" for x in losses])
+
+
+def test_messages_built_on_the_writer_thread(tmp_path):
+    """write_later: the builder runs on the writer thread (not the caller's) and its messages are recorded at
+    the given log time; a builder that raises loses only its own messages, with an error on /events."""
+    path = tmp_path / "built.mcap"
+    callers: list[str] = []
+
+    def build(i: int):
+        callers.append(threading.current_thread().name)
+        return [(T.LOOP_TIMING, T.loop_timing(i, 0.0, 0.0, 0.0, 0.0, False)),
+                (T.MOCK_TRUTH, T.mock_truth(float(i), [i, 0, 0], [0, 0, 0]))]
+
+    def broken():
+        raise ValueError("no such field")
+
+    rec = Recorder(path, metadata=META, fsync=False, clock=lambda: T0)
+    for i in range(10):
+        assert rec.write_later(T0 + i * 1000, lambda i=i: build(i))
+    assert rec.write_later(T0 + 20_000, broken)
+    rec.close(log_time_ns=T0 + 30_000)
+    assert set(callers) == {"asvops-recorder"}
+    r = open_recording(path)
+    got = [(topic, t, m.get("tick", m.get("t"))) for topic, t, m in r.messages([T.LOOP_TIMING, T.MOCK_TRUTH])]
+    assert got == [x for i in range(10) for x in ((T.LOOP_TIMING, T0 + i * 1000, i), (T.MOCK_TRUTH, T0 + i * 1000, i))]
+    events = [m["message"] for _, _, m in r.messages([T.EVENTS])]
+    assert any("could not be built" in e and "no such field" in e for e in events)
+    summary = next(m for _, _, m in r.messages([T.RUN_SUMMARY]))
+    assert summary["recorder"]["rejected"] == 1 and summary["recorder"]["messages_written"] == 21
