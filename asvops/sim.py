@@ -137,10 +137,13 @@ def simulate(profile: Profile, mission: Mission, options: SimOptions = SimOption
     events: list[tuple[float, str, str]] = []
     abort = None
     wall0 = time.perf_counter()
+    pose, pose_d, est, tau_net, achieved, tau, d_hat = (rec[k] for k in (
+        "pose", "pose_d", "estimate", "tau_net", "achieved", "tau", "d_hat"))
     for i in range(n):
         t = i * dt
         fixes: tuple = ()
         headings: tuple = ()
+        x, y, psi = truth.p.tolist()
         if t + 1e-9 >= next_gps:
             if options.gps_noise_m > 0:
                 if options.gps_noise_tau_s > 0:  # exact discretisation of the Gauss-Markov process
@@ -148,29 +151,30 @@ def simulate(profile: Profile, mission: Mission, options: SimOptions = SimOption
                     gps_error = phi * gps_error + rng.normal(0.0, options.gps_noise_m * math.sqrt(1 - phi * phi), 2)
                 else:
                     gps_error = rng.normal(0.0, options.gps_noise_m, 2)
-            fixes = (Fix(t, truth.p[0] + gps_error[0], truth.p[1] + gps_error[1], 1, 10, 1.0),)
+            fixes = (Fix(t, x + float(gps_error[0]), y + float(gps_error[1]), 1, 10, 1.0),)
             next_gps += gps_period
         if t + 1e-9 >= next_compass:
             noise = rng.normal(0.0, sigma_psi) if sigma_psi > 0 else 0.0
-            headings = (HeadingFix(t, wrap_angle(truth.p[2] + noise)),)
+            headings = (HeadingFix(t, wrap_angle(psi + noise)),)
             next_compass += compass_period
         state, out = step(params, state, Inputs(fixes, headings), t)
-        rec["pose"][i] = truth.p
-        rec["pose_d"][i] = out.reference.p_d
-        rec["tau"][i] = out.tau
+        pose[i] = truth.p
+        pose_d[i] = out.reference.p_d
+        tau[i] = out.tau
         hold[i] = out.hold is not None
         if out.estimate is not None:
-            rec["estimate"][i] = out.estimate.p
+            est[i] = out.estimate.p
         if out.control is not None:
-            rec["tau_net"][i] = out.control.tau_net
-            rec["d_hat"][i] = out.control.d_hat
+            tau_net[i] = out.control.tau_net
+            d_hat[i] = out.control.d_hat
         if out.allocation is not None:
             a = out.allocation
-            rec["achieved"][i] = a.tau_net_achieved
+            achieved[i] = a.tau_net_achieved
             residual[i] = a.residual
-            saturated[i] = bool(np.any(a.saturated))
+            saturated[i] = a.saturated.any()
             solve_time[i] = a.solve_time_s
-        events.extend((t, level, text) for level, text in out.events)
+        if out.events:
+            events.extend((t, level, text) for level, text in out.events)
         if out.abort is not None:
             abort = out.abort
             n = i + 1

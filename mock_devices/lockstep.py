@@ -18,7 +18,9 @@ its events in time order until ``T``:
   time (an answer to a command as one piece, echo and acknowledgement together). At the first such delivery
   the vessel stops and answers ``T <t> <gen>:<n> … <x> <y> <ψ> <u> <v> <r>`` (how many bytes it has written on
   each pty, then the truth: pose at t and body velocity, for the recording's ``/mock/truth``), because the
-  loop may react to them at t. Otherwise it answers at ``T``.
+  loop may react to them at t. Otherwise it answers at ``T``. The first answer with a new pty (a port back from
+  a ``port_close`` fault) says its path too, ``<gen>:<n>:<path>``: the kernel gives it whichever number is
+  free then, which depends on every other pty on the machine, so the loop cannot know it otherwise.
 
 ``pace`` K (``--speed K``) holds each event back until K × the wall time since the first request, so a person
 can watch; None (``--speed max``) runs as fast as the CPU allows. Either way the same bytes come at the same
@@ -64,6 +66,7 @@ class _Wire:
         self.arrivals: deque[tuple[int, int]] = deque()  # (ns, byte) from the loop, in order
         self.delivered = 0                        # bytes put on the pty (this generation)
         self.received = 0                         # bytes read from the pty (this generation)
+        self.told = 0                             # the generation whose path the loop has been told
 
     def reset(self, gen: int) -> None:
         """A new pty (the first, or a reopened one): counts start again. Output queued while it was closed was
@@ -180,7 +183,13 @@ class LockstepServer:
         parts = []
         for name in self.order:
             dev, wire = self.v.devices[name], self._wire(name)
-            parts.append(f"{wire.gen}:-" if dev.pty is None else f"{wire.gen}:{wire.delivered}")
+            if dev.pty is None:
+                parts.append(f"{wire.gen}:-")
+            elif wire.told != wire.gen:
+                wire.told = wire.gen
+                parts.append(f"{wire.gen}:{wire.delivered}:{dev.pty.path}")
+            else:
+                parts.append(f"{wire.gen}:{wire.delivered}")
         x, y, psi = self.v._pose_at(self.now / NS)
         u, v, r = (float(c) for c in self.v._state.nu)
         truth = " ".join(f"{c!r}" for c in (x, y, psi, u, v, r))

@@ -180,13 +180,16 @@ def _synthetic_ticks(put: Callable[[str, float, dict], None], duration_s: float,
     return n
 
 
+TARGET_X_REAL_TIME = 1000.0
+
+
 def benchmark_rerun(duration_s: float = 3600.0, *, seed: int = 0, workdir: str | Path | None = None) -> dict:
     """Time ``replay log --rerun`` (open, read, rerun, compare, summarise; no output file) on a synthetic
     recording of ``duration_s`` at 10 Hz (36,000 ticks for an hour; see :func:`write_synthetic_recording`).
 
     Returns ``ticks``, ``duration_s`` (recorded time), ``wall_s`` and ``cpu_s`` (the rerun; CPU time is what a
     busy machine does not inflate), ``ticks_per_s``, ``x_real_time`` (recorded time / wall time) and
-    ``x_real_time_cpu``, ``target_x_real_time`` (300) and ``meets_target`` (on wall time),
+    ``x_real_time_cpu``, ``target_x_real_time`` (issue 15: 1000) and ``meets_target`` (on wall time),
     ``prepare_s`` (writing the recording, not timed), ``file_bytes``, and the check that the rerun reproduced
     the recording: ``max_command_deviation``, ``max_tau_net_deviation``, ``exact``.
     """
@@ -210,6 +213,6 @@ def benchmark_rerun(duration_s: float = 3600.0, *, seed: int = 0, workdir: str |
     recorded_s = n / setup.profile.rate_hz
     return {"ticks": n, "duration_s": recorded_s, "wall_s": wall, "cpu_s": cpu, "ticks_per_s": n / wall,
             "x_real_time": recorded_s / wall, "x_real_time_cpu": recorded_s / cpu if cpu > 0 else math.inf,
-            "target_x_real_time": 300.0, "meets_target": recorded_s / wall >= 300.0, "prepare_s": prepare,
+            "target_x_real_time": TARGET_X_REAL_TIME, "meets_target": recorded_s / wall >= TARGET_X_REAL_TIME, "prepare_s": prepare,
             "file_bytes": size, "max_command_deviation": report.max_command_deviation,
             "max_tau_net_deviation": report.max_tau_net_deviation, "exact": report.exact}

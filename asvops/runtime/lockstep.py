@@ -15,13 +15,15 @@ nothing another process can reach, strict ordering, and end-of-file on either si
 so neither can hang on a dead partner. One line each way per step, in ASCII:
 
     loop → vessel   A <T_ns> <gen>:<tx> …      advance to T at most; the loop has written tx bytes per port
-    vessel → loop   T <t_ns> <gen>:<n>|- … x y ψ u v r
-                                               now at t ≤ T; n bytes written per port (``-``: port closed);
+    vessel → loop   T <t_ns> <gen>:<n>[:<path>]|- … x y ψ u v r
+                                               now at t ≤ T; n bytes written per port (``-``: port closed),
+                                               with the pty's path the first time a generation is open;
                                                the truth at t (pose in the mission frame, body velocity)
 
 ``gen`` counts a port's openings on the vessel (a ``port_close`` fault makes a new pty), so counts of a pty
-that is gone are never mistaken for the new one's. Times are integer nanoseconds, so every run adds them up
-the same way.
+that is gone are never mistaken for the new one's. A reopened port is opened at the path the vessel said: the
+kernel numbers a new pty by whatever else on the machine holds ptys at that moment, so the old path may be
+gone or, worse, someone else's. Times are integer nanoseconds, so every run adds them up the same way.
 
 **Determinism**: nothing here reads the wall clock, and one thread of the run runs at a time. A thread that
 is woken (its deadline came, or it was notified) joins a queue and runs when the one running waits: threads
@@ -67,7 +69,7 @@ class MockLink:
         self.steps = 0
 
     def advance(self, until_ns: int, tx: list[tuple[int, int]]
-                ) -> tuple[int, list[tuple[int, int | None]], tuple[float, ...]]:
+                ) -> tuple[int, list[tuple[int, int | None, str | None]], tuple[float, ...]]:
         parts = " ".join(f"{g}:{n}" for g, n in tx)
         try:
             os.write(self._w, f"A {until_ns} {parts}\n".encode("ascii"))
@@ -80,14 +82,15 @@ class MockLink:
         try:
             if len(fields) != 8 + n or fields[0] != b"T":
                 raise ValueError("wrong field count")
-            counts: list[tuple[int, int | None]] = []
+            counts: list[tuple[int, int | None, str | None]] = []
             for f in fields[2:2 + n]:
-                g, _, c = f.partition(b":")
-                counts.append((int(g), None if c == b"-" else int(c)))
+                g, _, rest = f.partition(b":")
+                c, colon, path = rest.partition(b":")
+                counts.append((int(g), None if c == b"-" else int(c), path.decode() if colon else None))
             return int(fields[1]), counts, tuple(float(x) for x in fields[2 + n:])
         except ValueError:
-            raise MockLinkError(f"the mock vessel said {bytes(line)[:200]!r} (expected 'T <ns> <gen>:<count> …' for "
-                                f"{n} ports, then six truth values)") from None
+            raise MockLinkError(f"the mock vessel said {bytes(line)[:200]!r} (expected "
+                                f"'T <ns> <gen>:<count>[:<path>] …' for {n} ports, then six truth values)") from None
 
     def _readline(self) -> bytes:
         while True:
@@ -191,10 +194,11 @@ class _Event:
 
 
 class _PortState:
-    __slots__ = ("gen", "announced", "consumed", "tx", "closed", "cond")
+    __slots__ = ("gen", "path", "announced", "consumed", "tx", "closed", "cond")
 
     def __init__(self, clock: "LockstepClock") -> None:
         self.gen = 1  # the vessel's ptys start at their first opening
+        self.path: str | None = None  # where this generation's pty is (the vessel says; the first: bind_paths)
         self.announced = 0  # bytes the vessel has written on this pty (its current generation)
         self.consumed = 0   # of those, read by the loop
         self.tx = 0         # bytes the loop has written to it
@@ -310,8 +314,11 @@ class LockstepClock:
     # ---- ports ---------------------------------------------------------------------------------------------
 
     def bind_paths(self, paths: dict[str, int]) -> None:
-        """Which port index each URL the drivers will open is (the vessel's ports file)."""
+        """Which port index each URL the drivers will open is (the vessel's ports file, so also where each
+        port's first pty is)."""
         self._paths = dict(paths)
+        for url, index in paths.items():
+            self._ports[index].path = url
 
     def opener(self, url: str, **kw: object) -> "LockstepPort":
         """``serial_for_url`` for the vessel's ports, as a :class:`LockstepPort` (DeviceError on failure)."""
@@ -322,10 +329,11 @@ class LockstepClock:
             st = self._ports[index]
             if st.closed:
                 raise DeviceError(f"{url}: cannot open serial port: the mock vessel closed it")
+            path = st.path  # the current pty (module notes); the vessel cannot change it while this thread runs
         try:
             # the pty itself, not pyserial's open: that flushes the input, and bytes the vessel delivered
             # before the open (counted, and still in the pty) would be lost without the count knowing
-            fd = os.open(url, os.O_RDWR | os.O_NOCTTY)
+            fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
         except OSError as e:
             raise DeviceError(f"{url}: cannot open serial port: {e}") from None
         return LockstepPort(self, index, url, fd, kw)
@@ -413,10 +421,12 @@ class LockstepClock:
             self.error = f"the mock vessel went to {t} ns, outside {self._now_ns}..{target}"
             t = target
         self._now_ns = t
-        for p, (gen, n) in zip(self._ports, counts):
+        for p, (gen, n, path) in zip(self._ports, counts):
             if gen != p.gen:
                 p.gen, p.announced, p.consumed, p.tx = gen, 0, 0, 0
                 p.cond.notify_all()
+            if path is not None:
+                p.path = path
             if n is None:
                 if not p.closed:
                     p.closed = True

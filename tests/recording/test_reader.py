@@ -290,3 +290,23 @@ def test_messages_iterates_lazily_in_bounded_memory(tmp_path):
     assert first[2]["tick"] == 0
     assert sum(1 for _ in it) == 3000  # the rest, plus the summary
     assert json.dumps(r.topics())
+
+
+@pytest.mark.parametrize("data", [
+    b'{"a":1.5,"b":[1,2,3],"c":"x"}', b'{"big":1180591620717411303424,"neg":-18446744073709551617}',
+    b'{"n":NaN,"i":-Infinity}', b' {"a":1} ', b'{"u":"\\u00e9\\ud83d\\ude00"}', b'{"f":0.1234567890123456789012}',
+    b'[18446744073709551615, 9223372036854775807, -9223372036854775808]', b'{"deep":' + b"[" * 50 + b"]" * 50 + b"}"])
+def test_messages_decode_exactly_as_json_reads_them(data):
+    """orjson reads the messages (it is faster); wherever it would read differently, json does."""
+    from asvops.recording.reader import _loads
+
+    got, want = _loads(data), json.loads(data)
+    assert json.dumps(got) == json.dumps(want) and type(got) is type(want)
+
+
+@pytest.mark.parametrize("data", [b'{"a":', b'{"a":1}x', b"\xff\xfe", b'{"a":01}'])
+def test_what_json_refuses_is_refused(data):
+    from asvops.recording.reader import _loads
+
+    with pytest.raises((ValueError, UnicodeDecodeError)):
+        _loads(data)

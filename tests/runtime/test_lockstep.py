@@ -8,9 +8,11 @@ import threading
 
 import pytest
 
+from asvops.devices.gps import GpsDriver
 from asvops.devices.nmea import NmeaReader
 from asvops.devices.roboteq import AX3500
 from asvops.runtime.lockstep import LockstepClock, MockLink
+from mock_devices.faults import parse_fault_spec
 from mock_devices.lockstep import LockstepServer, char_ns
 from mock_devices.vessel import MockVessel, VesselOptions
 
@@ -81,9 +83,11 @@ def test_settle_returns_once_everyone_else_is_idle_and_outsiders_cannot_wait():
 
 
 @pytest.fixture
-def served_vessel(tmp_path):
-    """A tank vessel served in lockstep over pipes, with the loop's clock bound to its ptys."""
-    vessel = MockVessel("usna-tank", "tank-setpoint", VesselOptions(utc0=None))
+def served_vessel(request):
+    """A tank vessel served in lockstep over pipes, with the loop's clock bound to its ptys (parametrise it
+    indirectly with fault specs to give it faults)."""
+    faults = tuple(parse_fault_spec(f) for f in getattr(request, "param", ()))
+    vessel = MockVessel("usna-tank", "tank-setpoint", VesselOptions(utc0=None, faults=faults))
     to_vessel_r, to_vessel_w = os.pipe()
     to_loop_r, to_loop_w = os.pipe()
     server = LockstepServer(vessel, to_vessel_r, to_loop_w)
@@ -151,3 +155,21 @@ def test_an_ax3500_driver_answers_in_virtual_time(served_vessel):
     assert clock.now_ns() - t0 == 8 * char_ns(9600, 7, "E", 1)
     assert vessel.roboteq[1].applied("B") == pytest.approx(20 / 127)
     ctl.close(stop_motors=False)
+
+
+@pytest.mark.parametrize("served_vessel", [["1:port_close:1:gps"]], indirect=True)
+def test_a_closed_port_comes_back_on_the_vessels_new_pty_wherever_the_kernel_put_it(served_vessel):
+    vessel, clock, paths = served_vessel
+    # holding the first pty's slave keeps its number taken, so the new one gets another path: what happens
+    # whenever another process on the machine takes the freed number first
+    held = os.open(paths["gps"], os.O_RDWR | os.O_NOCTTY)
+    gps = GpsDriver(paths["gps"], clock=clock, opener=clock.opener, read_timeout=None)
+    try:
+        gps.start()
+        back = gps.wait_for(lambda: (s := gps.latest()) is not None and s.time > 2.0, 5.0)
+        assert vessel.devices["gps"].paths[-1] != paths["gps"]
+        assert back, f"no fix since the port came back at 2 s: {gps.last_error}"
+        assert gps.open_count == 2 and gps.disconnects == 1
+    finally:
+        gps.close()
+        os.close(held)
