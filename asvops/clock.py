@@ -79,6 +79,10 @@ class WallClock:
     def now(self) -> float:
         return (self._mono() - self._t0) * self.scale
 
+    def from_monotonic(self, t: float) -> float:
+        """A time of the monotonic clock (what the drivers stamp with on the wall) on this clock."""
+        return (t - self._t0) * self.scale
+
     def to_monotonic(self, t: float) -> float:
         """The monotonic-clock seconds (time.monotonic) at clock time ``t``."""
         return self._t0 + t / self.scale

@@ -16,7 +16,6 @@ A peer is built once per thrust configuration (H and the bounds, in the layout i
 
 from __future__ import annotations
 
-import importlib
 from typing import Protocol
 
 import numpy as np
@@ -50,11 +49,16 @@ class DaqpPeer:
 
     name = "daqp"
 
-    def __init__(self, B: np.ndarray, tau_min: np.ndarray, tau_max: np.ndarray, eps: float = REGULARISATION) -> None:
+    @staticmethod
+    def load() -> object:
+        """The package (ImportError when it is not installed)."""
         import daqp
 
+        return daqp
+
+    def __init__(self, B: np.ndarray, tau_min: np.ndarray, tau_max: np.ndarray, eps: float = REGULARISATION) -> None:
         n = B.shape[1]
-        self._call = daqp.solve
+        self._call = self.load().solve
         self._B = np.ascontiguousarray(B, dtype=np.float64)
         self._H = _hessian(self._B, eps)
         self._A = np.zeros((0, n))
@@ -79,11 +83,16 @@ class QuadprogPeer:
 
     name = "quadprog"
 
-    def __init__(self, B: np.ndarray, tau_min: np.ndarray, tau_max: np.ndarray, eps: float = REGULARISATION) -> None:
+    @staticmethod
+    def load() -> object:
+        """The package (ImportError when it is not installed)."""
         import quadprog
 
+        return quadprog
+
+    def __init__(self, B: np.ndarray, tau_min: np.ndarray, tau_max: np.ndarray, eps: float = REGULARISATION) -> None:
         n = B.shape[1]
-        self._call = quadprog.solve_qp
+        self._call = self.load().solve_qp
         self._B = np.ascontiguousarray(B, dtype=np.float64)
         self._G = _hessian(self._B, eps)
         self._C = np.ascontiguousarray(np.hstack((np.eye(n), -np.eye(n))))
@@ -110,7 +119,7 @@ def available_peers() -> tuple[list[type[DaqpPeer | QuadprogPeer]], list[str]]:
     found, missing = [], []
     for peer in PEERS:
         try:
-            importlib.import_module(peer.name)
+            peer.load()
         except ImportError:
             missing.append(peer.name)
         else:

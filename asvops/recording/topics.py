@@ -428,7 +428,9 @@ SCHEMAS: dict[str, dict] = {
         "tick": _integer("Tick counter", minimum=0),
         "t_tick": _number("Scheduled tick time, loop monotonic s"),
         "t_wall_start": _number("Time the cycle actually started, loop monotonic s"),
-        "step_s": _number("Duration of the step computation, s"),
+        "step_s": _number("Duration of the step computation, wall time, s"),
+        "step_cpu_s": _number("CPU time of the loop's thread in the step, s: the wall time less what other threads "
+                              "and processes ran meanwhile"),
         "jitter_s": _number("Start minus scheduled time, s"),
         "overrun": _boolean("Whether the cycle missed its deadline"),
     }, required=["tick", "t_tick", "overrun"]),
@@ -827,11 +829,12 @@ def motor_ack(t_arrival: float, device: str, ok: bool, detail: str = "") -> dict
 
 
 def loop_timing(tick: int, t_tick: float, t_wall_start: float, step_s: float, jitter_s: float,
-                overrun: bool) -> dict:
+                overrun: bool, step_cpu_s: float | None = None) -> dict:
     """An ``asvops.LoopTiming`` (a time that is not known, e.g. a rerun's jitter, is left out)."""
     out: dict[str, Any] = {"tick": int(tick), "t_tick": float(t_tick)}
     _put(out, "t_wall_start", t_wall_start)
     _put(out, "step_s", step_s)
+    _put(out, "step_cpu_s", step_cpu_s)
     _put(out, "jitter_s", jitter_s)
     out["overrun"] = bool(overrun)
     return out

@@ -19,6 +19,7 @@ says why. Ctrl-C / SIGTERM go through :meth:`MissionRun.request_stop`, which wak
 from __future__ import annotations
 
 import logging
+import gc
 import math
 import queue
 import sys
@@ -321,7 +322,15 @@ class MissionRun:
                 reason, code = self._stop_reason or ("stopped", EXIT_SIGINT)
                 self._stop_everything()
                 return self._finish(code, reason, [], 0, 0)
-            return self._loop(*reference_args)
+            # what is alive now (the modules, the plan, the compiled kernels) lives for the whole run: out of the
+            # garbage collector's sight, so that a collection during the loop scans only the run's new objects
+            # (it stops every thread while it runs: whole milliseconds otherwise)
+            gc.collect()
+            gc.freeze()
+            try:
+                return self._loop(*reference_args)
+            finally:
+                gc.unfreeze()
         except BaseException as exc:  # the vessel must be stopped whatever went wrong
             self._event("error", f"internal error, thrusters stopped: {exc!r}")
             self._stop_everything()
@@ -628,6 +637,8 @@ class MissionRun:
                         faults.append(f"{watch.device} input damaged")
             if awaiting is not None:  # the last fix's commands have reached the controllers by now
                 reached = self.motors.last_change()
+                if reached is not None and cfg.lockstep is None:  # the drivers' monotonic clock → the loop's
+                    reached = self.clock.from_monotonic(reached)
                 if reached is not None and reached >= awaiting[1]:
                     latencies.append(reached - awaiting[0])
                 awaiting = None
@@ -704,14 +715,16 @@ class MissionRun:
             step_s = time.perf_counter() - t0
             # the step's own CPU time: the wall time also holds what other threads (the recorder's writer, the
             # drivers) ran meanwhile, the interpreter being one at a time
-            self.status.step_cpu_us = (time.thread_time() - cpu0) * 1e6
+            step_cpu_s = time.thread_time() - cpu0
+            self.status.step_cpu_us = step_cpu_s * 1e6
             last_out = out
             tau = out.tau if out.abort is None else zero
             commands = self.motors.command(tau)
             if fixes and epoch is not None and (last_commands is None or not np.array_equal(commands, last_commands)):
                 awaiting = (epoch, tick)
             last_commands = commands
-            self._record_tick(k, tick, wall_start, inputs, out, tau, commands, step_s, jitter, overrun_streak > 0)
+            self._record_tick(k, tick, wall_start, inputs, out, tau, commands, step_s, jitter, overrun_streak > 0,
+                              step_cpu_s)
             for level, text in out.events:
                 self._event(level, text, tick)
                 if level != "info" and text not in faults and "rejected" not in text:
@@ -849,7 +862,8 @@ class MissionRun:
             self._write(records.LOCATION_FIX, t, records.location_fix(self._ns(measured), fix, sigma), measured)
 
     def _record_tick(self, index: int, tick: float, started: float, inputs: Inputs, out: StepOutput,
-                     tau: np.ndarray, commands: np.ndarray, step_s: float, jitter: float, overrun: bool) -> None:
+                     tau: np.ndarray, commands: np.ndarray, step_s: float, jitter: float, overrun: bool,
+                     step_cpu_s: float) -> None:
         """A cycle's messages, built on the recorder's thread from the cycle's own values: the inputs and the
         step's output are frozen, ``tau`` and ``commands`` are not changed after the cycle."""
         self._command_seq = index + 1
@@ -859,7 +873,8 @@ class MissionRun:
 
         def build() -> list:
             return [*records.tick_messages(index, tick, t_ns, started, inputs, out, tau, commands, wiring, step_s,
-                                           jitter, overrun), *self._view_messages(tick, t_ns, out=out, tau=tau)]
+                                           jitter, overrun, step_cpu_s), *self._view_messages(tick, t_ns, out=out,
+                                                                                               tau=tau)]
 
         self.recorder.write_later(t_ns, build)
 

@@ -97,15 +97,17 @@ def motor_ack(t: float, device: str, kind: str, detail: str) -> dict:
     return T.motor_ack(t, device, kind == "responding", f"{kind}: {detail}")
 
 
-def timing(tick_index: int, tick: float, started: float, step_s: float, jitter_s: float, overrun: bool) -> dict:
-    return T.loop_timing(tick_index, tick, started, step_s, jitter_s, overrun)
+def timing(tick_index: int, tick: float, started: float, step_s: float, jitter_s: float, overrun: bool,
+           step_cpu_s: float | None = None) -> dict:
+    return T.loop_timing(tick_index, tick, started, step_s, jitter_s, overrun, step_cpu_s)
 
 
 plan = T.plan
 
 
 def tick_messages(index: int, tick: float, t_ns: int, started: float, inputs, out, tau, commands, wiring: str,
-                  step_s: float, jitter_s: float, overrun: bool) -> list[tuple[str, dict]]:
+                  step_s: float, jitter_s: float, overrun: bool, step_cpu_s: float | None = None
+                  ) -> list[tuple[str, dict]]:
     """Every message one control cycle records: its inputs (for reruns), estimate and pose, reference,
     tracking, allocation, the command sent and the cycle's timing."""
     msgs = [(INPUTS, step_inputs(tick, inputs))]
@@ -119,7 +121,7 @@ def tick_messages(index: int, tick: float, t_ns: int, started: float, inputs, ou
     if out.allocation is not None:
         msgs.append((ALLOCATION, allocation(tick, out.allocation)))
     msgs.append((COMMAND, motor_command(tick, tau, commands, wiring, index)))
-    msgs.append((TIMING, timing(index, tick, started, step_s, jitter_s, overrun)))
+    msgs.append((TIMING, timing(index, tick, started, step_s, jitter_s, overrun, step_cpu_s)))
     return msgs
 
 

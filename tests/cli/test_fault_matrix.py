@@ -260,6 +260,8 @@ def test_overruns_from_a_starved_loop_zero_thrust_and_it_recovers(tmp_path):
     code, summary, rec, stderr = run(tmp_path, mission, speed=SPEED, clock="wall", during=starve)
     assert code == 0, (summary["reason"], stderr[-2000:])
     assert summary["missed_cycles"] > 0
+    # GPS epoch → command at the controller, on one clock although the drivers stamp with the monotonic one
+    assert 0 < summary["command_latency_s"]["median"] < 1.0, summary["command_latency_s"]
     ticks = Ticks(rec)
     assert ticks.event("loop overruns in a row")
     held = [t for t in ticks.t if ticks.hold.get(t) and "overruns" in ticks.hold[t]]

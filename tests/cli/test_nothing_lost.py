@@ -131,12 +131,9 @@ def killed_run(tmp: Path, seed: int) -> tuple[float, float, str]:
     proc.communicate(timeout=30)
     (path,) = (tmp / "logs").glob("*.mcap")
     rec = open_recording(path)
-    # log time = the run's epoch + the loop clock (K× wall time since the start): a raw-bytes message carries
-    # its clock time too, which gives the epoch; the last message salvaged then happened at epoch + t / K
-    log_ns, first = next((log_ns, m) for _, log_ns, m in rec.messages(["/raw/gps/rx"]))
-    epoch = log_ns / 1e9 - first["t_arrival"]
-    t_last = rec.end_ns / 1e9 - epoch
-    return killed_at - (epoch + t_last / speed), delay, rec.salvage_note
+    # a wall-clock run's log times are the wall's UTC (at any --speed): the last message salvaged was logged then
+    assert rec.metadata["log_time"].startswith("wall clock UTC")
+    return killed_at - rec.end_ns / 1e9, delay, rec.salvage_note
 
 
 @pytest.mark.realtime  # the flush is every second of wall time: the clock the loss is measured on
