@@ -116,8 +116,9 @@ def _opname(opcode: int) -> str:
         return f"unknown (0x{opcode:02x})"
 
 
-def _records(buf: bytes, start: int = 0) -> Iterator[tuple[int, int, bytes]]:
-    """``(offset, opcode, body)`` of the records packed in ``buf``; _Damage if one runs past the end."""
+def _record_spans(buf: bytes, start: int = 0) -> Iterator[tuple[int, int, int]]:
+    """``(offset, opcode, body length)`` of the records packed in ``buf`` (a body starts 9 bytes after its
+    offset); _Damage if one runs past the end."""
     pos, n = start, len(buf)
     while pos < n:
         if n - pos < 9:
@@ -125,8 +126,14 @@ def _records(buf: bytes, start: int = 0) -> Iterator[tuple[int, int, bytes]]:
         opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
         if length > n - pos - 9:
             raise _Damage(f"{_opname(opcode)} record at byte {pos} runs past the end")
-        yield pos, opcode, buf[pos + 9:pos + 9 + length]
+        yield pos, opcode, length
         pos += 9 + length
+
+
+def _records(buf: bytes, start: int = 0) -> Iterator[tuple[int, int, bytes]]:
+    """``(offset, opcode, body)`` of the records packed in ``buf``; _Damage if one runs past the end."""
+    for pos, opcode, length in _record_spans(buf, start):
+        yield pos, opcode, buf[pos + 9:pos + 9 + length]
 
 
 def _message(body: bytes) -> tuple[int, int, bytes]:
@@ -144,21 +151,14 @@ def _wanted_messages(buf: bytes, wanted: set[int], lo: int, hi: int) -> list[tup
     them) on the channels ``wanted``, logged in ``[lo, hi)``; the others are skipped by their header alone (a
     recording is mostly raw bytes that a reader of the loop's topics never needs). _Damage as _records."""
     out = []
-    pos, n = 0, len(buf)
     head, size = _MESSAGE_HEAD, _MESSAGE_HEAD.size
-    while pos < n:
-        if n - pos < 9:
-            raise _Damage(f"record header cut short at byte {pos}")
-        opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
-        if length > n - pos - 9:
-            raise _Damage(f"{_opname(opcode)} record at byte {pos} runs past the end")
+    for pos, opcode, length in _record_spans(buf):
         if opcode == _MESSAGE_OPCODE:
             if length < size:
                 raise _Damage(f"message record of {length} bytes is too short")
             cid, _seq, t, _pub = head.unpack_from(buf, pos + 9)
             if cid in wanted and lo <= t < hi:
                 out.append((cid, t, buf[pos + 9 + size:pos + 9 + length]))
-        pos += 9 + length
     return out
 
 
