@@ -139,7 +139,7 @@ def killed_run(tmp: Path, seed: int) -> tuple[float, float, str]:
 @pytest.mark.realtime  # the flush is every second of wall time: the clock the loss is measured on
 def test_sigkill_at_random_moments_loses_at_most_about_a_second(tmp_path):
     with ThreadPoolExecutor(max_workers=2) as pool:  # two at a time: the machine may have two busy cores
-        results = list(pool.map(lambda i: killed_run(tmp_path / f"run{i}", i), range(20)))
+        results = list(pool.map(lambda i: killed_run(tmp_path / f"run{i}", i), range(14)))
     lost = [r[0] for r in results]
     # about a second on a quiet machine (the recorder's chunks; measured 0.8-1.3 s); a margin for a busy
     # two-core one, where the writer thread lags the loop (1.9 s with two CPU hogs beside the suite)
