@@ -78,6 +78,11 @@ class MockVessel:
             cmd += ["--wiring", wiring]
         self._fds: tuple[int, int] | None = None
         child: tuple[int, ...] = ()
+        # on the wall clock a port that closes comes back on a new pty, which the kernel may number anew: the loop
+        # opens the vessel's stable links, which follow it (in lockstep the vessel says the new path itself)
+        self.links = None if lockstep else self.dir / "dev"
+        if self.links is not None:
+            cmd += ["--link-dir", str(self.links)]
         if lockstep:
             to_vessel_r, to_vessel_w = os.pipe()
             to_loop_r, to_loop_w = os.pipe()
@@ -120,6 +125,18 @@ class MockVessel:
                     pass
             time.sleep(0.05)
         raise AsvopsError(f"the mock vessel did not publish its ports within {timeout:g} s: {self.tail()}")
+
+    def stable(self, paths: dict) -> dict:
+        """The ports file's ``paths`` with each device's stable link in place of its pty (wall clock only)."""
+        if self.links is None:
+            return paths
+        out = dict(paths)
+        for name in ("gps", "compass", "rabbit"):
+            if name in paths:
+                out[name] = str(self.links / name)
+        if "roboteq" in paths:
+            out["roboteq"] = [str(self.links / f"roboteq{i}") for i in range(len(paths["roboteq"]))]
+        return out
 
     def tail(self) -> str:
         try:
@@ -317,7 +334,7 @@ def _execute(m, prof, *, mock: bool, speed: float, clock: str, log_dir: Path, no
             vessel = MockVessel(str(prof.source), str(m.source), pace, wiring, list(mock_arg), lockstep=lockstep)
             _import_runtime()  # the loop's modules load while the vessel starts (a second each, side by side)
             paths = vessel.ports()
-            ports = Ports.from_mock(paths)
+            ports = Ports.from_mock(vessel.stable(paths))
             virtual = vessel.clock(paths) if lockstep else None
         else:
             _import_runtime()

@@ -18,8 +18,8 @@ says why. Ctrl-C / SIGTERM go through :meth:`MissionRun.request_stop`, which wak
 
 from __future__ import annotations
 
-import logging
 import gc
+import logging
 import math
 import queue
 import sys
