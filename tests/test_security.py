@@ -388,6 +388,9 @@ def test_run_mission_puts_a_hostile_named_recording_inside_the_log_folder(tmp_pa
         def clock(self, paths):
             return None
 
+        def stable(self, paths):
+            return paths
+
         def close(self):
             pass
 
