@@ -99,6 +99,37 @@ def find(kind: str, name: str) -> Path | None:
     return None
 
 
+def resolve(kind: str, path_or_name: str | os.PathLike) -> Path:
+    """The file ``path_or_name`` means: a path as given, or a name (``usna-sim``: no folder, no extension) looked
+    up in the user's profiles folder, then in the shipped ones (:func:`find`). A file of that exact name in the
+    current folder is taken as given. A name found nowhere is refused (ConfigError) with the closest names and the
+    list of what there is. Only the file system is asked, never a file's contents: ``run --mock`` resolves the
+    mission with this before the profile loader (and numpy) is imported, to start the mock vessel at once."""
+    from asvops.errors import ConfigError  # imports nothing itself
+
+    p = Path(path_or_name)
+    name = os.fspath(path_or_name)
+    if not is_name(name):
+        return p
+    if _exists(p, file=True):
+        return p
+    found = find(kind, name)
+    if found is not None:
+        return found
+    if _exists(p):  # a folder of that name: the loader says what is wrong with it
+        return p
+    raise ConfigError(None, None, unknown(kind, name))
+
+
+def _exists(p: Path, *, file: bool = False) -> bool:
+    """``p.exists()`` (``p.is_file()``), False for a path the OS cannot even look up (a NUL in it, a name too
+    long, a loop): the loader then says which."""
+    try:
+        return p.is_file() if file else p.exists()
+    except (OSError, ValueError):
+        return False
+
+
 def closest(name: str, known: list[str]) -> list[str]:
     """The names ``name`` is most likely a typo of (difflib's similarity, at least 0.6, and within 0.1 of the best
     one), else those it is a part of (``tank`` → ``tank-setpoint``); at most three, best first."""

@@ -64,6 +64,14 @@ class LocalFrame:
 
     def to_ned(self, lat: float | np.ndarray, lon: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(north, east) in metres in this frame, for latitudes and longitudes in degrees (ellipsoid height 0)."""
+        if isinstance(lat, (float, int)) and isinstance(lon, (float, int)):
+            # one fix, as the loop converts every cycle: pyproj's scalar path, a tenth of the array one's cost
+            east_s, north_s, _ = self._forward.transform(float(lon), float(lat), 0.0)
+            if not (math.isfinite(east_s) and math.isfinite(north_s)):
+                raise InputError(f"cannot convert lat {lat} / lon {lon} to the local frame")
+            a = math.radians(self.rotation_deg)
+            c, s = math.cos(a), math.sin(a)
+            return np.float64(c * north_s + s * east_s), np.float64(-s * north_s + c * east_s)
         east_t, north_t, _ = self._forward.transform(np.asarray(lon, float), np.asarray(lat, float),
                                                      np.zeros(np.shape(lat)))
         east_t, north_t = np.asarray(east_t), np.asarray(north_t)
@@ -77,6 +85,10 @@ class LocalFrame:
         """Latitude and longitude in degrees of points (north, east) metres in this frame, on the tangent plane."""
         a = math.radians(self.rotation_deg)
         c, s = math.cos(a), math.sin(a)
+        if isinstance(north, (float, int)) and isinstance(east, (float, int)):  # one point: pyproj's scalar path
+            lon_s, lat_s, _ = self._forward.transform(s * north + c * east, c * north - s * east, 0.0,
+                                                      direction="INVERSE")
+            return np.float64(lat_s), np.float64(lon_s)
         north, east = np.asarray(north, float), np.asarray(east, float)
         north_t, east_t = c * north - s * east, s * north + c * east
         lon, lat, _ = self._forward.transform(east_t, north_t, np.zeros(np.shape(north_t)),

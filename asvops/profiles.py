@@ -8,7 +8,6 @@ Every error names the file, the key path, the value and what was expected.
 from __future__ import annotations
 
 import math
-import os
 import urllib.parse
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -434,35 +433,10 @@ def parse_profile(data: dict, source: str) -> Profile:
                    rate_hz=rate, estimation=estimation, safety=limits, devices=devices, B=B)
 
 
-def _exists(p: Path) -> bool:
-    """``p.exists()``, False for a path the OS cannot even look up (a NUL in it, a name too long, a loop):
-    :func:`~asvops._toml_schema.load_toml` then says which."""
-    try:
-        return p.exists()
-    except (OSError, ValueError):
-        return False
-
-
 def _named_or_path(path_or_name: str | Path, kind: str) -> Path:
-    """A path as given, or a name (``usna-sim``: no folder, no extension) looked up in the user's profiles folder,
-    then in the shipped ones (:func:`asvops.catalog.find`). A file of that exact name in the current folder is
-    taken as given. A name found nowhere is refused with the closest names and the list of what there is."""
-    p = Path(path_or_name)
-    name = os.fspath(path_or_name)
-    if not catalog.is_name(name):
-        return p
-    try:
-        here = p.is_file()
-    except (OSError, ValueError):
-        here = False
-    if here:
-        return p
-    found = catalog.find(kind, name)
-    if found is not None:
-        return found
-    if _exists(p):  # a folder of that name: load_toml says what is wrong with it
-        return p
-    raise ConfigError(None, None, catalog.unknown(kind, name))
+    """A path as given, or a name looked up in the user's profiles folder, then in the shipped ones: see
+    :func:`asvops.catalog.resolve`."""
+    return catalog.resolve(kind, path_or_name)
 
 
 def load_profile(path_or_name: str | Path) -> Profile:

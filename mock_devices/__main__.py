@@ -69,6 +69,15 @@ def _speed(text: str) -> float:
     return math.inf if text.strip().lower() == "max" else _positive(text)
 
 
+def _fd(text: str) -> int:
+    try:
+        fd = int(text)
+        os.fstat(fd)
+    except (ValueError, OSError):
+        raise argparse.ArgumentTypeError(f"expected an open file descriptor, got {text!r}") from None
+    return fd
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m mock_devices",
@@ -117,6 +126,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve in lockstep with a loop over these two inherited pipe fds (asvops run mission "
                         "--mock does this): the vessel's virtual time moves only when the loop waits")
     r.add_argument("--ports-file", metavar="FILE", help="write the device paths here as JSON (atomically)")
+    r.add_argument("--ready-fd", type=_fd, metavar="FD",
+                   help="once serving, write the device paths (the ports file's JSON) as one line to this inherited "
+                        "fd and close it; a vessel that cannot start exits without writing it (asvops run mission "
+                        "--mock waits on it)")
     r.add_argument("--link-dir", metavar="DIR", help="a stable symlink per device: DIR/gps, DIR/compass, …")
     r.add_argument("--json", action="store_true", help="print the device paths as one JSON object")
     r.add_argument("--fault", action="append", default=[], metavar="AT:KIND[:DURATION][:ARG]",
@@ -132,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    parent = os.getppid()  # before the imports below: a parent that dies during them is still noticed
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,
                         format="mock: %(message)s")
@@ -164,7 +178,6 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    parent = os.getppid()
     server = None
     if args.lockstep_fds is not None:
         from mock_devices.lockstep import LockstepServer
@@ -182,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: cannot start the mock vessel: {e}", file=sys.stderr)
         return 2
     try:
+        if args.ready_fd is not None and not _ready(args.ready_fd, {**paths, "devices": list(vessel.devices)}):
+            print("mock: the parent stopped listening before the vessel was ready", file=sys.stderr)
+            return 0
         if args.json:
             print(json.dumps(paths), flush=True)
         else:
@@ -205,5 +221,28 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _ready(fd: int, paths: dict) -> bool:
+    """Say the vessel serves: its paths as one line on ``fd``, which is then closed. False: nobody reads it."""
+    try:
+        with os.fdopen(fd, "wb") as pipe:
+            pipe.write(json.dumps(paths).encode() + b"\n")
+    except BrokenPipeError:
+        return False
+    return True
+
+
+def _exit(code: int) -> None:
+    """End the process now, the streams flushed: the vessel has closed its ptys, links and files, and what the
+    interpreter's own teardown would add (numba's and LLVM's, a quarter of a second) is only freeing memory,
+    which the run waits for."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    _exit(main())

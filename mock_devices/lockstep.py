@@ -134,6 +134,7 @@ class LockstepServer:
         vessel.virtual_now = lambda: self.now / NS
         vessel.io_clock_ns = lambda: self.now
         self.order = list(vessel.devices)
+        self._told: list[bytes | None] = [None] * len(self.order)  # each port's last ``gen:tx`` from the loop
         self._last_guard = 0.0
 
     # ---- the channel -------------------------------------------------------------------------------------
@@ -150,9 +151,11 @@ class LockstepServer:
             until = int(fields[1])
             if self._wall0 is None:
                 self._wall0 = time.monotonic()
-            for name, f in zip(self.order, fields[2:]):
-                g, _, n = f.partition(b":")
-                self._take(name, int(g), int(n))
+            for i, (name, f) in enumerate(zip(self.order, fields[2:])):
+                if f != self._told[i]:  # the same count as last time: the loop wrote nothing to this port
+                    self._told[i] = f
+                    g, _, n = f.partition(b":")
+                    self._take(name, int(g), int(n))
             self.requests += 1
             self._advance(max(until, self.now))
             os.write(self._w, self._reply())
@@ -223,10 +226,10 @@ class LockstepServer:
 
     def _advance(self, until: int) -> None:
         v = self.v
+        wires = self.wires.values()
         while True:
-            t = min(self._grid * self.dt, self._gps_time(), self._fault_time(), until + 1,
-                    *(w.arrivals[0][0] for w in self.wires.values() if w.arrivals),
-                    *(w.segments[0][0] for w in self.wires.values() if w.segments))
+            t = min(self._due(until), min((w.arrivals[0][0] for w in wires if w.arrivals), default=until + 1),
+                    min((w.segments[0][0] for w in wires if w.segments), default=until + 1))
             if t > until:
                 self.now = until
                 return
@@ -236,26 +239,58 @@ class LockstepServer:
             v._transitions(ts + 1e-9)  # a fault due at t fires at t, whatever the rounding to ns
             if t == self._grid * self.dt:
                 self._plant_step(ts)
-            for name, wire in self.wires.items():
-                if wire.arrivals and wire.arrivals[0][0] <= t:
-                    data = bytearray()
-                    while wire.arrivals and wire.arrivals[0][0] <= t:
-                        data.append(wire.arrivals.popleft()[1])
-                    dev = v.devices[name]
-                    if dev.pty is not None:
-                        v._feed(dev, bytes(data), ts)
+            self._arrive(t, ts)
             while self._gps_time() <= t:
                 te = v._gps_next / v.gps_rate_hz
                 v._gps_next += 1
                 self._epoch(te)
-            delivered = False
-            for name, wire in self.wires.items():
-                while wire.segments and wire.segments[0][0] <= t:
-                    _, data = wire.segments.popleft()
-                    wire.delivered += v.devices[name].put(bytes(data))
-                    delivered = True
-            if delivered:
+            if self._deliver(t) or self._bytes_only(until):
                 return
+
+    def _due(self, until: int) -> int:
+        """The next moment something other than bytes is due: a plant step, a GPS epoch, a fault, ``until``."""
+        return min(self._grid * self.dt, self._gps_time(), self._fault_time(), until + 1)
+
+    def _bytes_only(self, until: int) -> bool:
+        """The moments at which only bytes from the loop reach their devices (most moments: a command's
+        characters, one by one), taken as :meth:`_advance` takes them, without its bookkeeping of the other
+        events, none of which is due. Stops before anything else is due; True if it delivered."""
+        v = self.v
+        wires = self.wires.values()
+        t_due = self._due(until)
+        faults_next = v.schedule.next_time()
+        while True:
+            t = min((w.arrivals[0][0] for w in wires if w.arrivals), default=t_due)
+            if t >= t_due or any(w.segments and w.segments[0][0] <= t for w in wires):
+                return False
+            self._hold_until(t)
+            self.now = t
+            ts = t / NS
+            v._transitions(ts + 1e-9)
+            self._arrive(t, ts)
+            if v.schedule.next_time() != faults_next:  # a fault fired: its end is the next thing due
+                return self._deliver(t)
+
+    def _arrive(self, t: int, ts: float) -> None:
+        """Feed each device the bytes from the loop that have reached it by ``t``."""
+        for name, wire in self.wires.items():
+            if wire.arrivals and wire.arrivals[0][0] <= t:
+                data = bytearray()
+                while wire.arrivals and wire.arrivals[0][0] <= t:
+                    data.append(wire.arrivals.popleft()[1])
+                dev = self.v.devices[name]
+                if dev.pty is not None:
+                    self.v._feed(dev, bytes(data), ts)
+
+    def _deliver(self, t: int) -> bool:
+        """Put on the ptys every piece of output whose last character is through by ``t``; True if any."""
+        delivered = False
+        for name, wire in self.wires.items():
+            while wire.segments and wire.segments[0][0] <= t:
+                _, data = wire.segments.popleft()
+                wire.delivered += self.v.devices[name].put(bytes(data))
+                delivered = True
+        return delivered
 
     def _hold_until(self, t: int) -> None:
         if self.pace is None or self._wall0 is None:

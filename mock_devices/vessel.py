@@ -734,7 +734,8 @@ class MockVessel:
             return
         emu = self.hub if name == "rabbit" else self.roboteq[int(name[7:])]
         dev.write(emu.feed(data, now))
-        self._tau_cmd = self._command_thrust()
+        if b"\r" in data or b"\n" in data:  # a controller acts on a command at its line end, not before
+            self._tau_cmd = self._command_thrust()
 
     def _tick(self, now: float) -> None:
         for i, emu in enumerate(self.roboteq):

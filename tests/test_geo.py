@@ -69,3 +69,21 @@ def test_bad_origin():
         LocalFrame(0.0, 0.0, north="grid")
     with pytest.raises(InputError):
         LocalFrame(0.0, 0.0).heading(10.0, "compass")
+
+
+def test_one_fix_converts_to_the_same_bits_as_an_array_of_them():
+    # the loop converts fixes one at a time (pyproj's scalar path); the vectorised path is the reference
+    rng = np.random.default_rng(7)
+    for north in ("true", "magnetic"):
+        frame = LocalFrame(38.98, -76.48, north, -10.9)
+        lat = 38.98 + rng.uniform(-0.05, 0.05, 200)
+        lon = -76.48 + rng.uniform(-0.05, 0.05, 200)
+        n_all, e_all = frame.to_ned(lat, lon)
+        for i in range(200):
+            n, e = frame.to_ned(float(lat[i]), float(lon[i]))
+            assert isinstance(n, np.float64) and (n, e) == (n_all[i], e_all[i])
+            lat_i, lon_i = frame.to_latlon(float(n_all[i]), float(e_all[i]))
+            lat_a, lon_a = frame.to_latlon(n_all[i:i + 1], e_all[i:i + 1])
+            assert (lat_i, lon_i) == (lat_a[0], lon_a[0])
+    with pytest.raises(InputError, match="cannot convert"):
+        frame.to_ned(math.nan, -76.48)

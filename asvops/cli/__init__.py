@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 import sys
 from collections.abc import Callable, MutableMapping
+from pathlib import Path
 from typing import NamedTuple
 
 import typer
@@ -123,9 +124,11 @@ class _QuickCoercion:
     This typer converts every value, defaults included, through a pydantic TypeAdapter, and importing pydantic for
     that costs more than a tenth of a second at every start, for values that need no conversion at all: no value,
     a string for a ``str`` parameter, a default that already has its type, a plain decimal number within the
-    parameter's range, strings for a ``list[str]``. Those are answered here exactly as typer answers them (a test
-    checks the two against each other); anything else (a path, a parser, a sign, an exponent, ``nan``, whitespace,
-    a value out of range, a bad value and its message) goes to typer's own coercion, built on first need."""
+    parameter's range, strings for a ``list[str]``, a string or path for a ``Path`` (typer's own path checks, which
+    need no pydantic once it is a path), a value a ``parser`` accepts (typer calls the parser and keeps what it
+    returns). Those are answered here exactly as typer answers them (a test checks the two against each other);
+    anything else (a sign, an exponent, ``nan``, whitespace, a value out of range, a bad value and its message)
+    goes to typer's own coercion, built on first need."""
 
     _INT = re.compile(r"[0-9]{1,15}")
     _FLOAT = re.compile(r"[0-9]{1,15}(\.[0-9]{1,15})?")
@@ -138,6 +141,10 @@ class _QuickCoercion:
         plain = info.parser is None and not info.clamp
         self.scalar = kind if plain and not self.multi and param.nargs == 1 and kind in (str, int, float, bool) else None
         self.strings = plain and self.multi and param.nargs == 1 and kind == list[str]
+        single = not self.multi and param.nargs == 1
+        self.parser = info.parser if single and not info.clamp else None
+        self.path = single and info.parser is None and kind is Path and info.path_type is None
+        self.info = info
         self.low, self.high = info.min, info.max
         self._typer = None
 
@@ -167,6 +174,16 @@ class _QuickCoercion:
                 return number
         elif self.strings and type(value) in (list, tuple) and all(type(v) is str for v in value):
             return list(value)
+        elif self.parser is not None:
+            try:
+                return self.parser(value)
+            except (ValueError, AssertionError):  # pydantic turns these into typer's message: typer says it
+                pass
+        elif self.path and isinstance(value, (str, Path)):
+            from typer._param_types import coerce_cli_path
+
+            # a string becomes Path(value), as pydantic makes it for typer; the checks are typer's own
+            return coerce_cli_path(Path(value), self.info, path_type=Path, param=param, ctx=ctx)
         if self._typer is None:
             from typer._coercion import build_runtime_param
 
@@ -345,10 +362,46 @@ def _root(
     """Field software for over-actuated autonomous surface vessels."""
 
 
+_teardown_needed = True
+
+
+def skip_teardown() -> None:
+    """For a command whose work is done and written out (``run mission``: the recording closed, the vessel ended,
+    the summary printed): the console entry point then ends the process at once. The interpreter's own teardown,
+    with numba, LLVM and scipy loaded, takes a third of a second and only frees memory. Never in-process
+    (``main(argv)``, as the tests call it), nor while a thread that is not a daemon still runs."""
+    global _teardown_needed
+    _teardown_needed = False
+
+
+def _exit_now(code: object) -> None:
+    import os
+    import threading
+
+    if not (code is None or isinstance(code, int)):
+        return  # sys.exit("text"): Python prints it
+    if any(t is not threading.main_thread() and not t.daemon for t in threading.enumerate()):
+        return  # its work may not be done: the normal exit waits for it
+    if "logging" in sys.modules:
+        sys.modules["logging"].shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+    os._exit(code or 0)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point."""
+    global _teardown_needed
+    _teardown_needed = True
     try:
         app(args=argv, prog_name="asvops")
+    except SystemExit as exc:
+        if argv is None and not _teardown_needed:
+            _exit_now(exc.code)
+        raise
     except AsvopsError as exc:
         from asvops.cli._console import fail
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import select
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,6 +19,7 @@ from typing import TYPE_CHECKING
 import typer
 
 from asvops.catalog import complete_mission, complete_profile
+from asvops.cli import skip_teardown
 from asvops.cli._console import Terminal, err, out, print_json, silence_broken_streams
 from asvops.errors import AsvopsError
 
@@ -61,41 +64,119 @@ def _pace(text: str | float) -> float:
         raise typer.BadParameter(f"expected a number or max, got {text!r}") from None
 
 
-class MockVessel:
-    """``python -m mock_devices`` in a child process, talked to through its ptys exactly as real ports.
+class MockProcess:
+    """``python -m mock_devices`` in a child process, started before anything else of the run: its interpreter,
+    imports and vessel (a second or so) then come up on the other core while this process loads the mission and
+    the loop. It says when it serves over a pipe of its own (``--ready-fd``): one JSON line of its ports, or end of
+    file if it exits first, so the wait for it wakes at once either way.
 
-    ``lockstep``: the vessel keeps the virtual time of the run and the loop follows it over two pipes
-    (:mod:`asvops.runtime.lockstep`); :meth:`clock` is then the loop's clock."""
+    ``lockstep``: the vessel keeps the virtual time of the run and the loop follows it over two more pipes
+    (:mod:`asvops.runtime.lockstep`); it ends by itself when the loop closes them."""
 
-    def __init__(self, profile: str, mission: str, speed: float, wiring: str | None, extra: list[str],
+    def __init__(self, profile: str | None, mission: str, speed: float, wiring: str | None, extra: list[str],
                  lockstep: bool = True) -> None:
         self.dir = Path(tempfile.mkdtemp(prefix="asvops-mock-"))
-        self.ports_file = self.dir / "ports.json"
-        cmd = [sys.executable, "-m", "mock_devices", "--profile", profile, "--mission", mission,
-               "--ports-file", str(self.ports_file), "--speed", "max" if math.isinf(speed) else repr(speed),
-               "--exit-with-parent", *extra]
+        self.lockstep = lockstep
+        self.served = False  # its ports have been read
+        self.failure: str | None = None
+        cmd = [sys.executable, "-m", "mock_devices", "--mission", mission,
+               "--speed", "max" if math.isinf(speed) else repr(speed), "--exit-with-parent", *extra]
+        if profile is not None:  # else the mission's, which the vessel finds exactly as load_mission does here
+            cmd += ["--profile", profile]
         if wiring:
             cmd += ["--wiring", wiring]
-        self._fds: tuple[int, int] | None = None
-        child: tuple[int, ...] = ()
         # on the wall clock a port that closes comes back on a new pty, which the kernel may number anew: the loop
         # opens the vessel's stable links, which follow it (in lockstep the vessel says the new path itself)
         self.links = None if lockstep else self.dir / "dev"
         if self.links is not None:
             cmd += ["--link-dir", str(self.links)]
+        ready_r, ready_w = os.pipe()
+        cmd += ["--ready-fd", str(ready_w)]
+        child = [ready_w]
+        self._ready: int | None = ready_r
+        self.fds: tuple[int, int] | None = None  # the loop's ends of the lockstep pipes, until clock() takes them
         if lockstep:
             to_vessel_r, to_vessel_w = os.pipe()
             to_loop_r, to_loop_w = os.pipe()
             cmd += ["--lockstep-fds", f"{to_vessel_r},{to_loop_w}"]
-            child = (to_vessel_r, to_loop_w)
-            self._fds = (to_loop_r, to_vessel_w)
+            child += [to_vessel_r, to_loop_w]
+            self.fds = (to_loop_r, to_vessel_w)
         self.log = open(self.dir / "mock.log", "wb")
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT,
                                          start_new_session=True, pass_fds=child)
         finally:
-            for fd in child:
+            for fd in child:  # the child's copies only: its end of file is then the vessel's own
                 os.close(fd)
+
+    def ready(self, timeout: float = 30.0) -> dict:
+        """The ports the vessel serves (the ports file's JSON), as soon as it says so."""
+        deadline = time.monotonic() + timeout
+        line = bytearray()
+        try:
+            while not line.endswith(b"\n"):
+                left = deadline - time.monotonic()
+                if left <= 0 or not select.select([self._ready], [], [], left)[0]:
+                    raise AsvopsError(f"the mock vessel did not publish its ports within {timeout:g} s: "
+                                      f"{self.tail()}")
+                chunk = os.read(self._ready, 65536)
+                if not chunk:  # it exited before it served: its log says why
+                    try:
+                        code = self.proc.wait(5)
+                    except subprocess.TimeoutExpired:
+                        code = None
+                    raise AsvopsError(f"the mock vessel exited with code {code} before it served its ports: "
+                                      f"{self.tail()}")
+                line += chunk
+        finally:
+            os.close(self._ready)
+            self._ready = None
+        self.served = True
+        return json.loads(line)
+
+    def tail(self) -> str:
+        try:
+            return (self.dir / "mock.log").read_text(errors="replace")[-800:]
+        except OSError:
+            return ""
+
+    def close(self) -> None:
+        """End the vessel and remove its folder; :attr:`failure` then says why, if it ended on its own with an
+        error. Safe to call twice."""
+        for fd in (self._ready, *(self.fds or ())):
+            if fd is not None:
+                os.close(fd)
+        self._ready = self.fds = None
+        if self.log.closed:
+            return
+        told = False
+        if self.proc.poll() is None:
+            # in lockstep a vessel that serves has seen its channel close (here, or the clock's) and leaves by itself
+            # within milliseconds; on the wall clock, or one still starting, only a signal ends it
+            if not (self.lockstep and self.served):
+                self.proc.terminate()
+                told = True
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                told = True
+                self.proc.wait()
+        if self.proc.returncode != 0 and not told:
+            self.failure = f"the mock vessel exited with code {self.proc.returncode}: {self.tail()}"
+        self.log.close()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+class MockVessel:
+    """The mock vessel a run drives: a started :class:`MockProcess`, taken on once the run's input is checked.
+    Its ports, the stable links that follow them (wall clock), the lockstep clock over its pipes."""
+
+    def __init__(self, process: MockProcess) -> None:
+        self.process = process
+
+    def ports(self, timeout: float = 30.0) -> dict:
+        return self.process.ready(timeout)
 
     def clock(self, paths: dict):
         """The lockstep clock over this vessel's pipes, its ports bound to ``paths`` (the ports file)."""
@@ -108,53 +189,29 @@ class MockVessel:
                 index[paths["roboteq"][int(name[7:])]] = i
             else:
                 index[paths[name]] = i
-        clock = LockstepClock(MockLink(*self._fds, devices))
-        self._fds = None
+        clock = LockstepClock(MockLink(*self.process.fds, devices))
+        self.process.fds = None
         clock.bind_paths(index)
         return clock
 
-    def ports(self, timeout: float = 30.0) -> dict:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise AsvopsError(f"the mock vessel exited with code {self.proc.returncode}: {self.tail()}")
-            if self.ports_file.exists():
-                try:
-                    return json.loads(self.ports_file.read_text())
-                except (OSError, json.JSONDecodeError):
-                    pass
-            time.sleep(0.05)
-        raise AsvopsError(f"the mock vessel did not publish its ports within {timeout:g} s: {self.tail()}")
-
     def stable(self, paths: dict) -> dict:
         """The ports file's ``paths`` with each device's stable link in place of its pty (wall clock only)."""
-        if self.links is None:
+        links = self.process.links
+        if links is None:
             return paths
         out = dict(paths)
         for name in ("gps", "compass", "rabbit"):
             if name in paths:
-                out[name] = str(self.links / name)
+                out[name] = str(links / name)
         if "roboteq" in paths:
-            out["roboteq"] = [str(self.links / f"roboteq{i}") for i in range(len(paths["roboteq"]))]
+            out["roboteq"] = [str(links / f"roboteq{i}") for i in range(len(paths["roboteq"]))]
         return out
 
     def tail(self) -> str:
-        try:
-            return (self.dir / "mock.log").read_text(errors="replace")[-800:]
-        except OSError:
-            return ""
+        return self.process.tail()
 
     def close(self) -> None:
-        for fd in self._fds or ():
-            os.close(fd)
-        self._fds = None
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-        self.log.close()
+        self.process.close()
 
 
 def _mission_time(s: Status) -> str:
@@ -249,13 +306,20 @@ def mission(
     live_public: bool = typer.Option(False, "--live-public", help="Allow --live on an address other than loopback (anyone who can reach it can watch)."),
 ) -> None:
     """Run MISSION: pre-flight checks, then the control loop until the mission ends or it is stopped."""
-    from asvops.profiles import load_mission, load_profile
+    lockstep = _check_options(mock=mock, speed=speed, clock=clock, wiring=wiring, method=method)
+    process = _start_mock(profile, mission_name, speed, wiring, mock_arg, lockstep) if mock else None
+    try:
+        from asvops.profiles import load_mission, load_profile
 
-    m = load_mission(mission_name)
-    prof = load_profile(profile) if profile else m.profile()
-    _execute(m, prof, mock=mock, speed=speed, clock=clock, log_dir=log_dir, no_dashboard=no_dashboard, yes=yes,
-             wiring=wiring, method=method, mock_arg=mock_arg, as_json=as_json,
-             require_redundancy=require_redundancy, hold_at_end=hold_at_end, live=live, live_public=live_public)
+        m = load_mission(mission_name)
+        prof = load_profile(profile) if profile else m.profile()
+    except BaseException:
+        if process is not None:
+            process.close()
+        raise
+    _execute(m, prof, process=process, speed=speed, lockstep=lockstep, wiring=wiring, log_dir=log_dir,
+             no_dashboard=no_dashboard, yes=yes, method=method, as_json=as_json, require_redundancy=require_redundancy,
+             hold_at_end=hold_at_end, live=live, live_public=live_public)
 
 
 @app.command("joystick")
@@ -273,43 +337,45 @@ def joystick(
 ) -> None:
     """Drive the vessel by hand through the thrust allocation: w/s surge, a/d sway, q/e yaw, space zero,
     h hold here (station keeping), x stop."""
-    import numpy as np
-
-    from asvops.core.thrusters import reach
-    from asvops.profiles import load_mission, load_profile
-
-    _import_runtime()
-    from asvops.runtime.operator import Operator
-
-    m = load_mission(mission_name)
-    prof = load_profile(profile) if profile else m.profile()
     if not sys.stdin.isatty():
         raise AsvopsError("joystick mode reads its keys from a terminal, and stdin is not one")
     if speed is MAX_PACE:
         raise typer.BadParameter("a person drives in joystick mode: the pace must be a number", param_hint="--speed")
-    limits = [[reach(prof.B, prof.tau_max, -e), reach(prof.B, prof.tau_max, e)] for e in np.eye(3)]
-    operator = Operator(step=prof.tau_bar_net / 10.0, limits=np.array(limits))
-    _execute(m, prof, mock=mock, speed=speed, clock="lockstep", log_dir=log_dir, no_dashboard=False, yes=yes,
-             wiring=wiring, method="feasible", mock_arg=mock_arg, as_json=False, operator=operator, live=live,
+    lockstep = _check_options(mock=mock, speed=speed, clock="lockstep", wiring=wiring, method="feasible")
+    process = _start_mock(profile, mission_name, speed, wiring, mock_arg, lockstep) if mock else None
+    try:
+        import numpy as np
+
+        from asvops.core.thrusters import reach
+        from asvops.profiles import load_mission, load_profile
+
+        _import_runtime()
+        from asvops.runtime.operator import Operator
+
+        m = load_mission(mission_name)
+        prof = load_profile(profile) if profile else m.profile()
+        limits = [[reach(prof.B, prof.tau_max, -e), reach(prof.B, prof.tau_max, e)] for e in np.eye(3)]
+        operator = Operator(step=prof.tau_bar_net / 10.0, limits=np.array(limits))
+    except BaseException:
+        if process is not None:
+            process.close()
+        raise
+    _execute(m, prof, process=process, speed=speed, lockstep=lockstep, wiring=wiring, log_dir=log_dir,
+             no_dashboard=False, yes=yes, method="feasible", as_json=False, operator=operator, live=live,
              live_public=live_public)
 
 
-def _execute(m, prof, *, mock: bool, speed: float, clock: str, log_dir: Path, no_dashboard: bool, yes: bool,
-             wiring: str | None, method: str, mock_arg: list[str], as_json: bool, require_redundancy: bool = False,
-             hold_at_end: bool = False, operator=None, live: str | None = None, live_public: bool = False) -> None:
-    """What ``run mission`` and ``run joystick`` share: the mock vessel, the terminal, the signals, the run."""
-    from rich.live import Live
-
+def _check_options(*, mock: bool, speed: float, clock: str, wiring: str | None, method: str) -> bool:
+    """The options that need nothing loaded, refused before anything starts; whether the run is in lockstep."""
     if clock not in ("lockstep", "wall"):
         raise typer.BadParameter(f"expected lockstep or wall, got {clock!r}", param_hint="--clock")
     lockstep = mock and clock == "lockstep"
     top = 1000.0 if lockstep else 100.0  # lockstep: any pace is the same run; past 1000, say max
-    pace = speed
-    if not (0 < pace <= top or (pace is MAX_PACE and lockstep)):
+    if not (0 < speed <= top or (speed is MAX_PACE and lockstep)):
         raise typer.BadParameter(f"expected a speed in (0, {top:g}]" + (" or max" if lockstep else
-                                 " (max needs the lockstep clock)") + f", got {'max' if pace is MAX_PACE else pace}",
+                                 " (max needs the lockstep clock)") + f", got {'max' if speed is MAX_PACE else speed}",
                                  param_hint="--speed")
-    if pace != 1.0 and not mock:
+    if speed != 1.0 and not mock:
         raise typer.BadParameter("--speed only applies to the mock vessel (--mock)", param_hint="--speed")
     if clock != "lockstep" and not mock:
         raise typer.BadParameter("--clock only applies to the mock vessel (--mock): on hardware the clock is the "
@@ -318,12 +384,36 @@ def _execute(m, prof, *, mock: bool, speed: float, clock: str, log_dir: Path, no
         raise typer.BadParameter(f"expected roboteq or rabbit, got {wiring!r}", param_hint="--wiring")
     if method not in ("feasible", "paper"):
         raise typer.BadParameter(f"expected feasible or paper, got {method!r}", param_hint="--method")
-    from asvops.recording.writer import log_folder, open_in_log_dir, run_file_name
+    return lockstep
 
-    log_folder(log_dir)  # a log folder that cannot be is refused before anything starts
-    address = _live_address(live, live_public)
+
+def _start_mock(profile: str | None, mission: str, speed: float, wiring: str | None, extra: list[str],
+                lockstep: bool) -> MockProcess:
+    """The mock vessel's process, started now, before the mission and the loop are loaded here (a second of imports
+    on each side, side by side on two cores). The run takes it on once its input is checked; the caller closes it
+    if that fails. A mission or profile name that resolves to nothing is refused here, as the loader would."""
+    from asvops.catalog import resolve
+
+    mission_path = resolve("mission", mission)
+    profile_path = None if profile is None else resolve("profile", profile)
+    return MockProcess(None if profile_path is None else str(profile_path), str(mission_path), speed, wiring,
+                       list(extra), lockstep=lockstep)
+
+
+def _execute(m, prof, *, process: MockProcess | None, speed: float, lockstep: bool, wiring: str | None,
+             log_dir: Path, no_dashboard: bool, yes: bool, method: str, as_json: bool, require_redundancy: bool = False,
+             hold_at_end: bool = False, operator=None, live: str | None = None, live_public: bool = False) -> None:
+    """What ``run mission`` and ``run joystick`` share: the mock vessel (``process``, already started; None on
+    hardware), the terminal, the signals, the run. Options are checked (:func:`_check_options`)."""
+    from rich.live import Live
+
+    mock = process is not None
     vessel = virtual = viewer = None
     try:
+        from asvops.recording.writer import log_folder, open_in_log_dir, run_file_name
+
+        log_folder(log_dir)  # a log folder that cannot be is refused before the run starts
+        address = _live_address(live, live_public)
         if address is not None:
             from asvops.recording.live import LiveView
 
@@ -331,7 +421,7 @@ def _execute(m, prof, *, mock: bool, speed: float, clock: str, log_dir: Path, no
             err.print(f"live view: {viewer.url} (read-only; in Foxglove or Lichtblick: Open connection → Foxglove "
                       "WebSocket)", soft_wrap=True)
         if mock:
-            vessel = MockVessel(str(prof.source), str(m.source), pace, wiring, list(mock_arg), lockstep=lockstep)
+            vessel = MockVessel(process)
             _import_runtime()  # the loop's modules load while the vessel starts (a second each, side by side)
             paths = vessel.ports()
             ports = Ports.from_mock(vessel.stable(paths))
@@ -378,7 +468,7 @@ def _execute(m, prof, *, mock: bool, speed: float, clock: str, log_dir: Path, no
             return typer.confirm(question)
 
         run = MissionRun(RunConfig(mission=m, profile=prof, ports=ports, log_path=log_path, log_file=log_file,
-                                   mock=mock, speed=pace, lockstep=virtual, method=method,
+                                   mock=mock, speed=speed, lockstep=virtual, method=method,
                                    require_redundancy=require_redundancy, operator=operator,
                                    hold_at_end=hold_at_end, live=viewer), on_progress=progress, on_status=status,
                          confirm=confirm)
@@ -408,13 +498,20 @@ def _execute(m, prof, *, mock: bool, speed: float, clock: str, log_dir: Path, no
             virtual.link.close()  # the vessel sees the channel close and stops
         if vessel is not None:
             vessel.close()
+        if process is not None:  # one the run never took on (refused before, or a test's stand-in vessel)
+            process.close()
         if viewer is not None:
             viewer.close()
+    if process is not None and process.failure is not None:  # the run's own errors say only that a port went
+        from rich.markup import escape
+
+        err.print(f"[yellow]warning:[/] {escape(process.failure)}", soft_wrap=True)
     try:  # also after the display went off: the stream lost may not be this one (--json after a closed stderr)
         _print_summary(m.name, summary, as_json)
     except (OSError, ValueError):
         pass  # that stream is gone too: the recording has the summary
     silence_broken_streams()
+    skip_teardown()  # all is written: the process may end without the interpreter's teardown
     raise typer.Exit(summary.exit_code)
 
 

@@ -18,12 +18,20 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
 
 from asvops.core._checks import as_array
 from asvops.errors import InputError
 
 _PARALLEL_TOL = 1e-12
+
+
+def linprog(*args, **kwargs):
+    """:func:`scipy.optimize.linprog`, imported on the first LP: every profile load imports this module (the mock
+    vessel's too, which never solves one), and scipy.optimize alone takes a third of a second to import."""
+    from scipy.optimize import linprog as solve
+
+    return solve(*args, **kwargs)
+
 
 #: The six pure force and moment directions (body frame: forward, starboard, clockwise seen from above), keyed as
 #: ``asvops profile check`` reports them. The value along each is the largest pure force (moment) the set reaches.

@@ -130,6 +130,13 @@ class TappedPort:
             self._safe_tap("rx", data)
         return data
 
+    def read_some(self) -> bytes:
+        """:func:`read_some` of the wrapped port, tapped as one chunk."""
+        data = read_some(self._port)
+        if data:
+            self._safe_tap("rx", data)
+        return data
+
     def write(self, data: bytes) -> int | None:
         n = self._port.write(data)
         self._safe_tap("tx", bytes(data))
@@ -146,6 +153,21 @@ class TappedPort:
 
     def __setattr__(self, name: str, value: object) -> None:
         setattr(self._port, name, value)
+
+
+def read_some(port: serial.SerialBase) -> bytes:
+    """Wait (up to the port's timeout) for a byte, then take everything waiting with it: one chunk, however
+    the port hands it over. A port may have its own ``read_some`` that does this in one go."""
+    own = getattr(port, "read_some", None)
+    if own is not None:
+        return own()
+    waiting = port.in_waiting
+    data = port.read(waiting if waiting > 0 else 1)
+    if data and not waiting:
+        more = port.in_waiting
+        if more:
+            data += port.read(more)
+    return data
 
 
 def tapped_opener(tap: Tap | None, opener: Callable[..., serial.SerialBase] = open_url):
@@ -370,12 +392,7 @@ class NmeaPortReader:
                     self._stop.wait(self.reconnect_interval)
                 continue
             try:
-                waiting = port.in_waiting
-                data = port.read(waiting if waiting > 0 else 1)
-                if data and not waiting:
-                    more = port.in_waiting
-                    if more:
-                        data += port.read(more)
+                data = read_some(port)
             except (serial.SerialException, OSError, TypeError, AttributeError) as e:
                 # TypeError/AttributeError: pyserial's fd was closed under it by close()
                 if self._stop.is_set():

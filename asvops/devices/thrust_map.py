@@ -16,6 +16,8 @@ Everything here is pure and vectorised: scalars in give Python scalars out, arra
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_left
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -79,6 +81,9 @@ class ThrustMap:
         object.__setattr__(self, "duty", duty)
         object.__setattr__(self, "thrust_n", thrust)
         object.__setattr__(self, "deadband_n", deadband)
+        # the tables as Python floats, for the scalar path the motor drivers take for every thruster every cycle
+        object.__setattr__(self, "_duty", tuple(duty.tolist()))
+        object.__setattr__(self, "_thrust", tuple(thrust.tolist()))
 
     @classmethod
     def linear(cls, tau_max_n: float, *, min_duty: float = 0.0, deadband_n: float = 0.0) -> ThrustMap:
@@ -101,6 +106,8 @@ class ThrustMap:
 
     def duty_for(self, thrust_n: object) -> float | np.ndarray:
         """Duty in [0, 1] for a requested thrust (clamped; below the deadband, negative or NaN → 0)."""
+        if isinstance(thrust_n, (float, int)) and not isinstance(thrust_n, bool):
+            return self._scalar_duty(float(thrust_n))
         t = np.asarray(thrust_n, dtype=np.float64)
         safe = np.where(np.isnan(t) | (t < self.deadband_n) | (t <= 0.0), 0.0, np.minimum(t, self.tau_max_n))
         # the smallest duty d with curve(d) >= t: first table index with thrust >= t, then interpolate back
@@ -113,6 +120,18 @@ class ThrustMap:
         d = np.clip(d0 + (d1 - d0) * frac, d0, d1)
         d = np.where(safe <= 0.0, 0.0, d)
         return float(d) if d.ndim == 0 else d
+
+    def _scalar_duty(self, t: float) -> float:
+        """:meth:`duty_for` of one Python float, step for step as the array path computes it (so the two give
+        the same bits), without numpy's per-call overhead, which is most of a motor command's cost."""
+        thrust, duty = self._thrust, self._duty
+        safe = 0.0 if (t != t or t < self.deadband_n or t <= 0.0) else min(t, thrust[-1])
+        if safe <= 0.0:
+            return 0.0
+        i = min(max(bisect_left(thrust, safe), 1), len(thrust) - 1)
+        t0, t1, d0, d1 = thrust[i - 1], thrust[i], duty[i - 1], duty[i]
+        frac = min(max((safe - t0) / (t1 - t0), 0.0), 1.0) if t1 > t0 else 1.0
+        return min(max(d0 + (d1 - d0) * frac, d0), d1)
 
     def counts_for(self, thrust_n: object) -> int | np.ndarray:
         """AX3500 command value 0..127 (the ``nn`` of ``!Ann``) for a requested thrust."""
@@ -141,6 +160,8 @@ class ThrustMap:
 
 
 def _quantise(duty: float | np.ndarray, full_scale: int) -> int | np.ndarray:
+    if isinstance(duty, float):  # duty_for's scalar path: a finite duty in [0, 1]
+        return min(max(math.floor(duty * full_scale + 0.5), 0), full_scale)
     q = np.floor(np.asarray(duty, dtype=np.float64) * full_scale + 0.5).astype(np.int64)
     q = np.clip(q, 0, full_scale)
     return int(q) if q.ndim == 0 else q

@@ -86,20 +86,22 @@ def _parse(cls: Any, body: bytes) -> Any:
 
 _raw_decode = json.JSONDecoder().raw_decode
 # an integer past 64 bits is a run of at least 20 digits that does not follow a decimal point (a float's
-# fraction may be that long: orjson reads those exactly). Found by mapping every digit to "0", the point to
-# itself and everything else to " " (bytes.translate, then a substring search: one pass each in C, 5× faster
-# than a regex)
-_DIGITS_TO_ZEROS = bytes(48 if 48 <= i <= 57 else (46 if i == 46 else 32) for i in range(256))
+# fraction may be that long: orjson reads those exactly), or a minus sign and 19 (below -2**63). Found by mapping
+# every digit to "0", the point and the minus sign to themselves and everything else to " " (bytes.translate,
+# then substring searches: one pass each in C, 5× faster than a regex)
+_DIGITS_TO_ZEROS = bytes(48 if 48 <= i <= 57 else (i if i in (45, 46) else 32) for i in range(256))
 _LONG_INTEGER = b" " + b"0" * 20
+_LONG_NEGATIVE = b"-" + b"0" * 19
 
 
 def _loads(data: bytes) -> Any:
     """``json.loads`` of UTF-8 JSON, by orjson (5× faster: decoding is most of the cost of reading a recording).
     json reads what orjson refuses (NaN and Infinity tokens) and what it would change: an integer past 64 bits,
-    which orjson makes a float (any such has 20 digits in a row, not after a decimal point); json also reads
+    which orjson makes a float (any such has 20 digits in a row, not after a decimal point, or a minus sign and 19);
+    json also reads
     what neither does, for its error."""
     shape = data.translate(_DIGITS_TO_ZEROS)
-    if _LONG_INTEGER not in shape and not shape.startswith(_LONG_INTEGER[1:]):
+    if _LONG_INTEGER not in shape and _LONG_NEGATIVE not in shape and not shape.startswith(_LONG_INTEGER[1:]):
         try:
             return orjson.loads(data)
         except orjson.JSONDecodeError:

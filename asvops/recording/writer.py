@@ -4,8 +4,8 @@
 ``queue.Queue`` with ``put_nowait``; :meth:`Recorder.write_later` hands over instead a function that builds a
 cycle's messages from the loop's own (immutable) values, so that building them costs the loop nothing; when the queue is full the message is dropped and counted, and the count is
 written as a warning on ``/events`` as soon as the writer catches up (and in the summary). The writer thread
-serialises each dict (compact JSON), registers the schema and channel of a topic on first use and writes with
-the ``mcap`` library.
+serialises each dict (compact JSON, by orjson), registers the schema and channel of a topic on first use and
+writes with the ``mcap`` library.
 
 Times. ``log_time`` is when the run recorded the message, on the run's one clock; ``publish_time`` is when it
 was measured, where that is earlier (a fix, a heading), else the log time. Each channel's ``sequence`` counts
@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import orjson
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from asvops import __version__
@@ -60,6 +61,11 @@ DEFAULT_CHUNK_SIZE = 512 * 1024
 DEFAULT_REORDER_WINDOW_S = 0.25
 """Log time a message is held for older ones: a loop cycle's messages are stamped with its tick but handed over
 after its step (≤ a few ms); a reader thread's bytes are stamped as they are read."""
+_GATHER_S = 0.002
+"""When the writer has caught up it sleeps this long before it waits for the next message, so that a few gather:
+waking up for each one (a futex, then the interpreter lock taken back from the loop's threads) costs about as
+much as writing it. Nothing waits for that: every message is held for the reorder window anyway, and a flush
+or the close is at most this late."""
 _STOP = object()
 _BUILD = object()  # the topic of a write_later item: its message is the function that builds the messages
 _SEPARATORS = (",", ":")
@@ -90,13 +96,39 @@ def _sanitise(obj: Any) -> Any:
     return obj
 
 
-def encode(message: Any) -> tuple[bytes, bool]:
-    """Compact JSON bytes of ``message`` and whether non-finite floats had to be replaced by null."""
+def _encode_json(message: Any) -> tuple[bytes, bool]:
+    """:func:`encode` by the standard library: the reference for what a message is written as."""
     try:
         return json.dumps(message, separators=_SEPARATORS, allow_nan=False, default=_default).encode(), False
     except ValueError:
         clean = _sanitise(message)
         return json.dumps(clean, separators=_SEPARATORS, allow_nan=False, default=_default).encode(), True
+
+
+# orjson writes a message as json does (keys in order, each float as the shortest text that reads back to it,
+# though not always in json's notation: 0.000064 for 6.4e-05; other characters as UTF-8 instead of \u escapes),
+# 7-8x faster, except that it writes a non-finite float as null where json raises, and refuses what json writes
+# otherwise: an integer past 64 bits, a key that is not a str, a lone surrogate, nesting past 255. Subclasses of
+# str, int, dict and list (an OrderedDict's order is not its storage order) are passed to _default, which
+# refuses them, and numpy goes through _default too: with OPT_SERIALIZE_NUMPY a float32 would be written as its
+# shortest float32 text (0.1), where json writes the double it is (0.10000000149011612), and the builders make
+# no numpy anyway. Left different: an Enum and a UUID, which json refuses, orjson writes (as its value, as text).
+_ORJSON_OPTIONS = orjson.OPT_PASSTHROUGH_SUBCLASS | orjson.OPT_PASSTHROUGH_DATACLASS | orjson.OPT_PASSTHROUGH_DATETIME
+
+
+def encode(message: Any) -> tuple[bytes, bool]:
+    """Compact JSON bytes of ``message`` and whether non-finite floats had to be replaced by null.
+
+    By orjson; by json (:func:`_encode_json`) where orjson refuses the message or may have hidden a NaN: the
+    output holds ``null``, as a None or the word in a string would, which the builders do not write (none in
+    90 000 messages of three missions), so ``replaced`` is json's answer and the bytes json's."""
+    try:
+        data = orjson.dumps(message, default=_default, option=_ORJSON_OPTIONS)
+    except orjson.JSONEncodeError:
+        return _encode_json(message)
+    if b"null" in data:
+        return _encode_json(message)
+    return data, False
 
 
 def _nanoseconds(value: Any) -> int | None:
@@ -452,15 +484,21 @@ class Recorder:
         if cid is None:
             self._complain(f"topic {topic!r}", f"unknown topic {topic!r}: messages on it are not recorded")
             return
-        t = _nanoseconds(log_time)
+        # every message passes here: plain int times in range, the loop's, are taken without a call
+        t = log_time if type(log_time) is int and 0 <= log_time < 2**64 else _nanoseconds(log_time)
         if t is None:
             self._complain(f"time {topic}", f"{topic}: log time {log_time!r} is not nanoseconds >= 0 (rejected)")
             return
-        pub = t if publish_time is None else _nanoseconds(publish_time)
-        if pub is None or pub > t:
-            self._complain(f"publish {topic}", f"{topic}: publish time {publish_time!r} is not nanoseconds between "
-                           f"0 and the log time; the log time is used")
+        if publish_time is None:
             pub = t
+        elif type(publish_time) is int and 0 <= publish_time <= t:
+            pub = publish_time
+        else:
+            pub = _nanoseconds(publish_time)
+            if pub is None or pub > t:
+                self._complain(f"publish {topic}", f"{topic}: publish time {publish_time!r} is not nanoseconds "
+                               f"between 0 and the log time; the log time is used")
+                pub = t
         try:
             data, replaced = encode(message)
         except (TypeError, ValueError, RecursionError) as exc:
@@ -471,7 +509,8 @@ class Recorder:
             if f"nan {topic}" not in self._complained:
                 self._complained.add(f"nan {topic}")
                 log.warning("recording %s: %s: non-finite numbers written as null", self._where, topic)
-        self._newest = max(self._newest, t)
+        if t > self._newest:
+            self._newest = t
         if t < self._released:  # later than the window: written now, out of order, and counted
             self._late += 1
             self._max_late_ns = max(self._max_late_ns, self._released - t)
@@ -479,7 +518,9 @@ class Recorder:
         else:
             self._handed += 1
             heapq.heappush(self._held, (t, self._handed, cid, pub, data))
-        self._release(self._newest - self._window_ns)
+        upto = self._newest - self._window_ns
+        if self._held and self._held[0][0] <= upto:  # most messages release none: no call then
+            self._release(upto)
 
     def _release(self, upto: int) -> int:
         """Write the held messages logged at or before ``upto`` ns, oldest first; how many."""
@@ -541,6 +582,8 @@ class Recorder:
                 if item is not None:
                     self._write_one(*item)
                     dirty = True
+                    if q.empty():
+                        time.sleep(_GATHER_S)
                 if self._dropped != self._dropped_reported:
                     self._report_drops()
                     dirty = True

@@ -495,6 +495,11 @@ class LockstepPort:
             st.consumed += n
         return data
 
+    def read_some(self) -> bytes:
+        """Everything the vessel has delivered and the loop not yet read, once there is a byte (within the
+        timeout): what :func:`asvops.devices.port.read_some` does in two reads, in one."""
+        return self.read(1 << 30)
+
     def _read_exactly(self, n: int) -> bytes:
         """The ``n`` bytes the vessel says are there (in the pty, perhaps not yet through its buffer)."""
         out = bytearray()

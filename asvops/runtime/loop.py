@@ -264,9 +264,13 @@ class MissionRun:
         return item.time - (len(item.sentence.raw) + 2) * device.settings.char_time_s * self._k  # + CR LF
 
     def _tap(self, device: str):
+        topics = {d: records.raw_topic(device, d) for d in ("rx", "tx")}
+
         def tap(direction: str, data: bytes) -> None:
-            self._write(records.raw_topic(device, direction), self.clock.now(),
-                        records.raw_bytes(device, direction, self.clock.now(), data))
+            if self.recorder is not None:  # the message is built on the writer's thread, off the reader's
+                t, data = self.clock.now(), bytes(data)
+                self.recorder.write_later(self._ns(t), lambda: (
+                    (topics[direction], records.raw_bytes(device, direction, t, data)),))
         return tap
 
     def _event(self, level: str, text: str, t: float | None = None) -> None:

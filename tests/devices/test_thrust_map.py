@@ -176,3 +176,18 @@ def test_below_deadband_is_zero(m, frac):
     t = frac * m.deadband_n
     if t < m.deadband_n:
         assert m.counts_for(t) == 0 and m.permille_for(t) == 0
+
+
+@given(thrust_maps(), st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, -0.0])),
+                         min_size=1, max_size=20))
+@settings(max_examples=200, deadline=None)
+def test_the_scalar_path_gives_the_array_paths_bits(m, thrusts):
+    # the drivers command each thruster with a scalar (its own fast path); the vectorised path is the reference
+    probes = thrusts + list(m.thrust_n) + [m.deadband_n, np.nextafter(m.deadband_n, -1.0), m.tau_max_n]
+    arr = np.array(probes, dtype=np.float64)
+    duties, counts, permille = m.duty_for(arr), m.counts_for(arr), m.permille_for(arr)
+    for i, x in enumerate(probes):
+        d = m.duty_for(float(x))
+        assert type(d) is float and d == duties[i] and math.copysign(1.0, d) == math.copysign(1.0, duties[i]), x
+        assert m.counts_for(x) == counts[i] and type(m.counts_for(x)) is int, x
+        assert m.permille_for(np.float64(x)) == permille[i], x
