@@ -405,7 +405,7 @@ def measure_latency(rate_hz: float, seconds: float, profile_name: str = "usna-ta
     from dataclasses import replace
     from pathlib import Path
 
-    from asvops.cli.run import MockVessel
+    from asvops.cli.run import MockProcess
     from asvops.devices.roboteq import command_bytes
     from asvops.profiles import load_mission
     from asvops.recording import topics as T
@@ -416,10 +416,10 @@ def measure_latency(rate_hz: float, seconds: float, profile_name: str = "usna-ta
     profile = replace(load_profile(profile_name), rate_hz=float(rate_hz))
     with tempfile.TemporaryDirectory() as tmp:
         io_path, log_path = Path(tmp) / "io.log", Path(tmp) / "run.mcap"
-        vessel = MockVessel(str(profile.source), str(mission.source), 1.0, "roboteq", ["--io-log", str(io_path)],
-                            lockstep=False)  # real time on purpose: this measures the machine, not the wires
+        vessel = MockProcess(str(profile.source), str(mission.source), 1.0, "roboteq", ["--io-log", str(io_path)],
+                             lockstep=False)  # real time on purpose: this measures the machine, not the wires
         try:
-            run = MissionRun(RunConfig(mission=mission, profile=profile, ports=Ports.from_mock(vessel.ports()),
+            run = MissionRun(RunConfig(mission=mission, profile=profile, ports=Ports.from_mock(vessel.ready()),
                                        log_path=log_path, mock=True))
             timer = threading.Timer(seconds + 5.0, run.request_stop, ("benchmark over", 0))  # + pre-flight
             timer.start()
