@@ -13,7 +13,8 @@ its events in time order until ``T``:
 - each byte from the loop reaching its device, one character time after the previous one (start bit, data
   bits, parity, stop bits at the port's baud rate): a 9600 baud 7E1 AX3500 command of five characters takes
   5.2 ms, and what the device answers goes back on the wire the same way (an AX3500 echoes each character as
-  it arrives, then ``+``);
+  it arrives, then ``+``). A device that acts only at a line end (the hub) gets a line's bytes together when
+  its last one is through: what it does is the same, without an event for every character of every command;
 - bytes reaching the loop: output is delivered to the pty when its last character is through, a line at a
   time (an answer to a command as one piece, echo and acknowledgement together). At the first such delivery
   the vessel stops and answers ``T <t> <gen>:<n> … <x> <y> <ψ> <u> <v> <r>`` (how many bytes it has written on
@@ -45,6 +46,8 @@ __all__ = ["LockstepServer", "char_ns"]
 log = logging.getLogger(__name__)
 
 NS = 1_000_000_000
+# devices that act on the loop's bytes only at a line end: the hub parses $PASVT sentences, the GPS ignores input
+LINE_DEVICES = frozenset({"rabbit", "gps"})
 REAL_IO_TIMEOUT_S = 10.0  # the loop's bytes are in the pty when it asks; this only catches a broken pty
 
 
@@ -55,15 +58,18 @@ def char_ns(baudrate: int, bytesize: int = 8, parity: str = "N", stopbits: float
 
 
 class _Wire:
-    """One port's two directions in virtual time."""
+    """One port's two directions in virtual time. ``lines``: the device acts on what the loop sends only at a
+    line end (CR or LF), so the bytes of a line reach it together, at the time of its last one (module notes)."""
 
-    def __init__(self, char: int) -> None:
+    def __init__(self, char: int, lines: bool = False) -> None:
         self.char = char
+        self.lines = lines
+        self.fed = False                          # a byte of this generation has reached the device
         self.gen = 0
         self.out_free = 0                         # when the line towards the loop is free
         self.segments: deque[list] = deque()      # [end_ns, bytearray], not yet delivered, in order
         self.in_free = 0                          # when the line from the loop is free
-        self.arrivals: deque[tuple[int, int]] = deque()  # (ns, byte) from the loop, in order
+        self.arrivals: deque[tuple[int, bytes]] = deque()  # (ns, bytes) from the loop, in order
         self.delivered = 0                        # bytes put on the pty (this generation)
         self.received = 0                         # bytes read from the pty (this generation)
         self.told = 0                             # the generation whose path the loop has been told
@@ -74,6 +80,7 @@ class _Wire:
         self.gen = gen
         self.arrivals.clear()
         self.delivered = self.received = 0
+        self.fed = False
 
     def send(self, data: bytes, t: int) -> None:
         """Queue ``data`` produced at ``t``: back to back after what is still on the line; a new piece after
@@ -93,11 +100,28 @@ class _Wire:
             start = end
 
     def receive(self, data: bytes, t: int) -> None:
+        """Queue what the loop wrote at ``t``: each byte reaches the device one character time after the last,
+        a line-oriented device's by the line (the first byte of a generation alone: a device may start its
+        clocks at the first byte it sees)."""
         at = max(t, self.in_free)
-        for b in data:
-            at += self.char
-            self.arrivals.append((at, b))
+        for piece in (self._lines(data) if self.lines else (data[i:i + 1] for i in range(len(data)))):
+            at += self.char * len(piece)
+            self.arrivals.append((at, piece))
         self.in_free = at
+
+    def _lines(self, data: bytes) -> list[bytes]:
+        pieces, start = [], 0
+        if data and not self.fed:
+            self.fed = True
+            pieces.append(data[:1])
+            start = 1
+        for i in range(start, len(data)):
+            if data[i] == 0x0D or data[i] == 0x0A:
+                pieces.append(data[start:i + 1])
+                start = i + 1
+        if start < len(data):
+            pieces.append(data[start:])
+        return pieces
 
 
 class LockstepServer:
@@ -128,7 +152,7 @@ class LockstepServer:
                 char = char_ns(9600, 7, "E", 1) if name.startswith("roboteq") else char_ns(115200)
             else:
                 char = char_ns(port.baudrate, port.bytesize, port.parity, port.stopbits)
-            wire = _Wire(char)
+            wire = _Wire(char, lines=name in LINE_DEVICES)
             self.wires[name] = wire
             dev.schedule = lambda data, w=wire: w.send(data, self.now)
         vessel.virtual_now = lambda: self.now / NS
@@ -277,7 +301,7 @@ class LockstepServer:
             if wire.arrivals and wire.arrivals[0][0] <= t:
                 data = bytearray()
                 while wire.arrivals and wire.arrivals[0][0] <= t:
-                    data.append(wire.arrivals.popleft()[1])
+                    data += wire.arrivals.popleft()[1]
                 dev = self.v.devices[name]
                 if dev.pty is not None:
                     self.v._feed(dev, bytes(data), ts)

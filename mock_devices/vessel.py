@@ -353,6 +353,7 @@ class MockVessel:
                 self.maps.append(None)
         self._tau_cmd = np.zeros(len(profile.thrusters))
         self._duty_key: tuple | None = None
+        self._power_state: tuple | None = None
 
         # the sensors
         name = profile.name
@@ -745,6 +746,14 @@ class MockVessel:
         self._tau_cmd = self._command_thrust()
 
     def _command_thrust(self) -> np.ndarray:
+        # what the controllers' applied powers are made of, cheap to compare: asked at every physics step
+        if self.hub is not None:
+            state = (self.hub.faults.fault_bits, *self.hub.commands)
+        else:
+            state = tuple(p for emu in self.roboteq for p in emu.power.values())
+        if state == self._power_state:
+            return self._tau_cmd
+        self._power_state = state
         if self.hub is not None:
             duties = tuple(self.hub.applied(i) for i in range(len(self.profile.thrusters)))
         else:
