@@ -337,18 +337,23 @@ def test_compass_follows_a_turning_vessel(tmp_path, make_vessel):
 
     def on_receive(item) -> None:
         if isinstance(getattr(item, "message", None), Heading):
-            pairs.append((item.message.degrees, v.truth().compass_deg))
+            truth = v.truth()
+            pairs.append((item.message.degrees, truth.compass_deg, truth.t))
 
     with CompassDriver(v.paths()["compass"], on_receive=on_receive, queue_size=0):
         assert v.wait_until(6.0, timeout=10)
     assert len(pairs) > 20
-    turned = np.ptp(np.degrees(np.unwrap(np.radians([b for _, b in pairs]))))
+    turned = np.ptp(np.degrees(np.unwrap(np.radians([b for _, b, _ in pairs]))))
     assert turned > 5.0
     # each heading is the plant's when it was sent (0.05° rounding): never ahead of the truth when it arrives,
     # and behind it only by the turn during the delivery
-    behind = [math.remainder(truth - sent, 360.0) for sent, truth in pairs]
+    behind = [math.remainder(truth - sent, 360.0) for sent, truth, _ in pairs]
     assert min(behind) >= -0.051
-    assert np.median(behind) < 0.3 and max(behind) < 3.0
+    # the sentences sent before the driver opened the port wait in the pty and arrive at once, as old as the
+    # driver's start took (up to seconds of vessel time on a busy machine): judge the delivery after them
+    settled = [b for b, (_, _, t) in zip(behind, pairs) if t >= pairs[0][2] + 1.0]
+    assert len(settled) > 10
+    assert np.median(settled) < 0.3 and np.percentile(settled, 90) < 1.5
 
 
 def test_gps_reports_position_speed_and_course_in_the_frame(tmp_path, make_vessel):
