@@ -147,6 +147,31 @@ def _reach(B: np.ndarray, tmax: np.ndarray, tmin: np.ndarray, u: np.ndarray) -> 
     return max(0.0, float(res.x[-1]))  # t ≥ 0 is a bound: this only turns HiGHS's −0.0 into 0.0
 
 
+def _pure_reaches(B: np.ndarray, tmax: np.ndarray, axes: list[np.ndarray]) -> list[float] | None:
+    """:func:`reach` along each unit vector of ``axes`` with τ_min = 0, closed form: where the ray t·u leaves the
+    zonotope A. A full-dimensional A is the intersection of its facets' half-spaces n·x ≤ h(n), and its facet
+    normals are among ±(B_j × B_k), so (the origin being in A) the ray leaves it at min h(n)/(n·u) over those
+    with n·u > 0. None when the surviving columns do not have rank 3 (a flat A has no such facets in its plane):
+    the caller solves the LP instead."""
+    alive = tmax > 0.0
+    Ba = B[:, alive]
+    if Ba.shape[1] < 3 or np.linalg.matrix_rank(Ba) < 3:
+        return None
+    j_idx, k_idx = np.triu_indices(Ba.shape[1], 1)
+    normals = np.cross(Ba[:, j_idx].T, Ba[:, k_idx].T)
+    norms = np.linalg.norm(normals, axis=1)
+    keep = norms > _PARALLEL_TOL * max(1.0, float(np.max(np.abs(Ba))) ** 2)
+    normals = normals[keep] / norms[keep, None]
+    normals = np.vstack((normals, -normals))
+    h = np.maximum(normals @ B * tmax, 0.0).sum(axis=1)
+    reaches = []
+    for u in axes:
+        along = normals @ u
+        out = along > 1e-12  # a facet parallel to u (n·u = 0 up to rounding) does not stop the ray
+        reaches.append(max(0.0, float(np.min(h[out] / along[out]))))
+    return reaches
+
+
 def capability_polar(B: np.ndarray, tau_max: object, n_directions: int = 72) -> tuple[np.ndarray, np.ndarray]:
     """Attainable horizontal force magnitude at zero moment, per direction (radians from the bow, clockwise)."""
     phi = np.linspace(0.0, 2.0 * math.pi, n_directions, endpoint=False)
@@ -212,7 +237,8 @@ def single_failures(B: np.ndarray, tau_max: object, groups: Mapping[str, Iterabl
                          :func:`reach`, with the lost thrusters dropped from it).
 
     Losing more never helps: A_L ⊆ A_L' when L ⊇ L', so a controller's figures are at most those of each of its
-    thrusters. Cost: one vectorised (26) and six small LPs per failure.
+    thrusters. Cost: one vectorised (26) and the six pure maxima from the same facet normals per failure (six small LPs
+    for a failure that leaves the surviving columns without rank 3).
     """
     B, tmax, tmin = _check_bounds(B, tau_max, None)
     if not isinstance(groups, Mapping):
@@ -226,7 +252,9 @@ def single_failures(B: np.ndarray, tau_max: object, groups: Mapping[str, Iterabl
         left[list(lost)] = 0.0
         radius = tau_bar_net(B, left)
         spans = _spans(B, left, radius)
-        pure = [_reach(B, left, tmin, u) for u in axes]
+        pure = _pure_reaches(B, left, axes)
+        if pure is None:
+            pure = [_reach(B, left, tmin, u) for u in axes]
         cases.append(FailureCase(name, lost, spans, radius if spans else 0.0, *pure))
     return tuple(cases)
 

@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
-from scipy.optimize import brentq
 
 from asvops.core._checks import as_array
 from asvops.core.model import wrap_angle
@@ -245,22 +244,23 @@ def paper_t_s(limits: VesselLimits, d_tran: float, d_psi: float) -> float:
     X1, X2 = max(db[0], db[1]), max(db[5], db[6])
     N1, N2 = db[4], max(db[8], db[9])
     cap2 = (limits.s * limits.tau_bar_net) ** 2
-
-    def excess(t: float) -> float:
-        v, w = d_tran / t, d_psi / t
-        f_tran = m_bar * (d_tran / t**2 + v * w) + X1 * v + X2 * v * v
-        f_rot = b.I_r * d_psi / t**2 + N1 * w + N2 * w * w
-        return (f_tran**2 + f_rot**2) / cap2 - 1.0
-
-    hi = 1.0
-    while excess(hi) > 0.0:
-        hi *= 2.0
-    lo = hi / 2.0
-    while excess(lo) <= 0.0:
-        lo /= 2.0
-        if lo < 1e-12:
-            return lo
-    return float(brentq(excess, lo, hi, xtol=1e-13, rtol=1e-13, maxiter=200))
+    # In x = 1/t_s both forces are a x² + b x with a, b ≥ 0, so (30) is the quartic
+    # (a₁² + a₂²) x⁴ + 2(a₁b₁ + a₂b₂) x³ + (b₁² + b₂²) x² − cap² = 0, whose left side rises from −cap² on x > 0:
+    # one positive root, taken from the companion matrix's eigenvalues and polished by Newton's method.
+    a1, b1 = m_bar * (d_tran + d_tran * d_psi) + X2 * d_tran * d_tran, X1 * d_tran
+    a2, b2 = b.I_r * d_psi + N2 * d_psi * d_psi, N1 * d_psi
+    c4, c3, c2 = a1 * a1 + a2 * a2, 2.0 * (a1 * b1 + a2 * b2), b1 * b1 + b2 * b2
+    if cap2 == 0.0:
+        raise InputError("no switching time satisfies (30): τ̄_net = 0, the thrusters do not positively span R³")
+    roots = np.roots([c4, c3, c2, 0.0, -cap2])
+    x = float(max(r.real for r in roots if abs(r.imag) <= 1e-9 * abs(r)))
+    for _ in range(3):
+        f = ((c4 * x + c3) * x + c2) * x * x - cap2
+        df = ((4.0 * c4 * x + 3.0 * c3) * x + 2.0 * c2) * x
+        if df <= 0.0:
+            break
+        x -= f / df
+    return 1.0 / x
 
 
 def plan_leg(limits: VesselLimits, start: Any, target: Any, method: str = "feasible", *, n_grid: int = 400,

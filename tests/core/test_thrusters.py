@@ -211,6 +211,28 @@ def test_single_failures_match_an_independent_lp(n, repeats):
     assert verdicts == {True, False} or n == 8  # both verdicts were exercised (eight rarely break on one loss)
 
 
+def test_pure_maxima_match_the_lp_on_many_random_failures():
+    # the closed form (where the ray leaves the zonotope) against the LP, on random geometries: some thrusters
+    # pushing exactly along or across the hull, others mounted on the centre line, so that facets parallel to a
+    # pure axis (n·u = 0) and thrusters without moment are exercised; some sets that do not span R³ positively
+    gen = np.random.default_rng(2026)
+    for _ in range(150):
+        n = int(gen.integers(3, 11))
+        alpha = gen.uniform(0, 2 * np.pi, n)
+        snap = gen.random(n) < 0.4
+        alpha[snap] = np.radians(90.0) * gen.integers(0, 4, int(snap.sum()))
+        theta = gen.uniform(0, 2 * np.pi, n)
+        theta[gen.random(n) < 0.2] = 0.0
+        B = thrust_matrix(alpha, gen.uniform(0.2, 3, n), theta)
+        tau_max = gen.uniform(1, 100, n)
+        lost = tuple(sorted(gen.choice(n, int(gen.integers(1, n)), replace=False).tolist()))
+        (case,) = single_failures(B, tau_max, {"loss": lost})
+        left = tau_max.copy()
+        left[list(lost)] = 0.0
+        for key, u in PURE_AXES:
+            assert case.max_pure[key] == pytest.approx(lp_reach(B, left, np.array(u)), rel=1e-7, abs=1e-7), key
+
+
 def usna_sim_groups() -> dict[str, tuple[int, ...]]:
     return {**{f"thruster T{i + 1}": (i,) for i in range(6)}, "controller 0": (0, 1), "controller 1": (2, 3),
             "controller 2": (4, 5)}
@@ -273,7 +295,7 @@ def test_losing_more_never_leaves_more():
                 assert cases[ctrl].max_pure[key] <= cases[f"t{i}"].max_pure[key] + 1e-7
 
 
-def test_single_failures_cost_six_small_lps_per_case(monkeypatch):
+def test_single_failures_solve_lps_only_for_survivors_without_rank_3(monkeypatch):
     calls = []
     real = thrusters.linprog
 
@@ -284,8 +306,11 @@ def test_single_failures_cost_six_small_lps_per_case(monkeypatch):
     monkeypatch.setattr(thrusters, "linprog", counting)
     B = thrust_matrix(*CONFIG_34)
     single_failures(B, 25.0, usna_sim_groups())
-    assert len(calls) == 6 * 9
-    assert max(calls) == 6  # the lost thrusters are not LP variables: 5 (or 4) τ and t
+    assert calls == []  # every survivor set has rank 3: the pure maxima come from the facet normals
+    # losing four of six leaves two columns (rank 2, a flat set): six LPs with 2 τ and t as variables
+    cases = single_failures(B, 25.0, {"four": (0, 1, 2, 3)})
+    assert calls == [3] * 6
+    check_case_against_lp(B, np.full(6, 25.0), cases[0])
 
 
 def test_worst_case_is_the_smallest_tau_bar_net_first_of_equals():

@@ -100,6 +100,31 @@ def test_paper_t_s_satisfies_the_bound_30_with_equality(lim):
     assert paper_t_s(lim, 0.0, 0.0) == 0.0
 
 
+@pytest.mark.parametrize("lim", [SIM, TANK, OPEN], ids=["sim", "tank", "openwater"])
+def test_paper_t_s_is_the_root_brentq_finds(lim):
+    # the closed form (a quartic in 1/t_s) against a bracketing root finder on (30) itself, over moves from
+    # millimetres to kilometres and from no turn to half a turn
+    from scipy.optimize import brentq
+
+    db, b = lim.d_bar, lim.body
+    cap2 = (lim.s * lim.tau_bar_net) ** 2
+    gen = np.random.default_rng(30)
+    for _ in range(300):
+        d_tran = 10.0 ** gen.uniform(-3, 3) if gen.random() > 0.1 else 0.0
+        d_psi = gen.uniform(0, math.pi) if gen.random() > 0.1 else 0.0
+        if d_tran == 0.0 and d_psi == 0.0:
+            continue
+
+        def excess(t):
+            v, w = d_tran / t, d_psi / t
+            f_tran = max(b.m_u, b.m_v) * (d_tran / t**2 + v * w) + max(db[0], db[1]) * v + max(db[5], db[6]) * v**2
+            f_rot = b.I_r * d_psi / t**2 + db[4] * w + max(db[8], db[9]) * w**2
+            return (f_tran**2 + f_rot**2) / cap2 - 1.0
+
+        expected = brentq(excess, 1e-6, 1e6, xtol=1e-14, rtol=1e-14, maxiter=500)
+        assert paper_t_s(lim, d_tran, d_psi) == pytest.approx(expected, rel=1e-12)
+
+
 def test_steady_state_force_matches_the_model_and_differentiates_nu_d():
     leg = plan_leg(SIM, [1.0, 2.0, 0.3], [20.0, -5.0, 2.5], "feasible")
     d = rng.uniform(0, 3, 10)
