@@ -189,7 +189,7 @@ class MockVessel:
                 index[paths["roboteq"][int(name[7:])]] = i
             else:
                 index[paths[name]] = i
-        clock = LockstepClock(MockLink(*self.process.fds, devices))
+        clock = LockstepClock(MockLink(*self.process.fds, devices, pid=self.process.proc.pid))
         self.process.fds = None
         clock.bind_paths(index)
         return clock

@@ -47,7 +47,7 @@ import serial
 
 from asvops.errors import DeviceError
 
-__all__ = ["LockstepClock", "LockstepPort", "MockLink", "MockLinkError"]
+__all__ = ["LockstepClock", "LockstepPort", "MockLink", "MockLinkError", "share_one_cpu"]
 
 INF = math.inf
 MAX_HOP_NS = 1_000_000_000  # never ask for more than 1 s at once: the vessel answers for each second anyway
@@ -61,10 +61,11 @@ class MockLinkError(DeviceError):
 class MockLink:
     """The loop's end of the lockstep pipes (module notes): :meth:`advance` is one step."""
 
-    def __init__(self, read_fd: int, write_fd: int, devices: list[str]) -> None:
+    def __init__(self, read_fd: int, write_fd: int, devices: list[str], pid: int | None = None) -> None:
         self._r = os.fdopen(read_fd, "rb", buffering=0)
         self._w = write_fd
         self.devices = list(devices)
+        self.pid = pid  # the vessel's process, when known (share_one_cpu)
         self._buf = bytearray()
         self.steps = 0
 
@@ -110,6 +111,50 @@ class MockLink:
                 close()
             except OSError:
                 pass
+
+
+def share_one_cpu(pids: list[int]) -> Callable[[], None]:
+    """Pin this process and the processes ``pids`` (every thread of each) to the CPU this thread runs on; return
+    what restores this process's threads to the CPUs they had (the others are the vessel's, which ends with the
+    run). A no-op where the system cannot (not Linux, one CPU allowed, refused).
+
+    Why: in lockstep one side runs at a time, so a second CPU cannot make it faster; it only makes every hand-over
+    (the channel's line, a thread's turn, a pty's bytes) wake another CPU from idle, which costs tens of
+    microseconds on a bare machine and more in a virtual one. Measured on a two-core virtual machine,
+    ``tank-setpoint --mock --speed max`` took a quarter less wall time and CPU with both processes on one CPU.
+    The pin is taken after the start-up, which does run side by side (the vessel's imports and the loop's)."""
+    if not hasattr(os, "sched_setaffinity"):
+        return lambda: None
+    try:
+        original = os.sched_getaffinity(0)
+        with open("/proc/thread-self/stat", "rb") as f:
+            cpu = int(f.read().rsplit(b")", 1)[1].split()[36])  # field 39, "processor": where it last ran
+    except (OSError, ValueError, IndexError):
+        return lambda: None
+    if len(original) < 2 or cpu not in original:
+        return lambda: None
+    for pid in (os.getpid(), *pids):
+        for tid in _tasks(pid):
+            try:
+                os.sched_setaffinity(tid, {cpu})
+            except OSError:  # a thread that just ended; a process that is not ours
+                pass
+
+    def restore() -> None:
+        for tid in _tasks(os.getpid()):
+            try:
+                os.sched_setaffinity(tid, original)
+            except OSError:
+                pass
+
+    return restore
+
+
+def _tasks(pid: int) -> list[int]:
+    try:
+        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except (OSError, ValueError):
+        return []
 
 
 class _Waiter:

@@ -48,7 +48,7 @@ from asvops.geo import LocalFrame, geodesic_distance_m
 from asvops.profiles import Mission, Profile
 from asvops.runtime import records
 from asvops.runtime.clock import PhaseAligner
-from asvops.runtime.lockstep import LockstepClock
+from asvops.runtime.lockstep import LockstepClock, share_one_cpu
 from asvops.runtime.config import (STATION_KEEPING_S, build_run, make_allocator, remaining_mission, replan,
                                    station_keeping)
 from asvops.runtime.operator import MANUAL, STOP, Operator
@@ -313,8 +313,12 @@ class MissionRun:
         # recorder's encoding would then hold up the motor writers and the loop by up to that much
         switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+        restore_cpus = None
         if cfg.lockstep is not None:
             cfg.lockstep.attach()
+            link = cfg.lockstep.link
+            if link is not None and link.pid is not None:
+                restore_cpus = share_one_cpu([link.pid])
         try:
             try:
                 reference_args = self._preflight()
@@ -343,6 +347,8 @@ class MissionRun:
             self._close_devices()
             if cfg.lockstep is not None:
                 cfg.lockstep.detach()
+            if restore_cpus is not None:
+                restore_cpus()
             sys.setswitchinterval(switch_interval)
 
     def _preflight(self):

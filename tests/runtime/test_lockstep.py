@@ -173,3 +173,32 @@ def test_a_closed_port_comes_back_on_the_vessels_new_pty_wherever_the_kernel_put
     finally:
         gps.close()
         os.close(held)
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs a system that pins threads, and two CPUs to choose from")
+def test_share_one_cpu_pins_both_processes_every_thread_and_restores_this_ones(wait_until):
+    import subprocess
+    import sys
+
+    from asvops.runtime.lockstep import share_one_cpu
+
+    original = os.sched_getaffinity(0)
+    partner = subprocess.Popen([sys.executable, "-c", "import threading, time; threading.Thread(target=time.sleep, "
+                                "args=(60,), daemon=True).start(); time.sleep(60)"])
+    hold = threading.Event()
+    helper = threading.Thread(target=hold.wait, daemon=True)
+    helper.start()
+    try:
+        # wait for the partner's second thread, so that pinning "every thread" is tested
+        assert wait_until(lambda: len(os.listdir(f"/proc/{partner.pid}/task")) == 2, 20)
+        restore = share_one_cpu([partner.pid])
+        cpus = {frozenset(os.sched_getaffinity(int(t))) for pid in (os.getpid(), partner.pid)
+                for t in os.listdir(f"/proc/{pid}/task")}
+        assert len(cpus) == 1 and len(next(iter(cpus))) == 1 and next(iter(cpus)) <= original
+        restore()
+        assert {frozenset(os.sched_getaffinity(int(t))) for t in os.listdir("/proc/self/task")} == {frozenset(original)}
+    finally:
+        hold.set()
+        partner.kill()
+        partner.wait()
