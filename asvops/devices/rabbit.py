@@ -31,7 +31,7 @@ import serial
 from asvops.clock import MONOTONIC, Clock
 from asvops.devices.nmea import checksum, frame
 from asvops.devices.thrust_map import PERMILLE_FULL_SCALE, ThrustMap
-from asvops.devices.port import open_url
+from asvops.devices.port import open_url, read_some
 from asvops.errors import DeviceError, InputError, ShapeError
 
 log = logging.getLogger(__name__)
@@ -304,7 +304,7 @@ class RabbitHub:
     def _read_loop(self) -> None:
         while not self._closing:
             try:
-                data = self.serial.read(max(1, self.serial.in_waiting))
+                data = read_some(self.serial)
             except (serial.SerialException, OSError, TypeError, AttributeError) as e:
                 if self._closing:
                     return

@@ -34,7 +34,7 @@ import serial
 
 from asvops.clock import MONOTONIC, Clock
 from asvops.devices.thrust_map import AX3500_FULL_SCALE, ThrustMap
-from asvops.devices.port import open_url
+from asvops.devices.port import open_url, read_some
 from asvops.errors import DeviceError, InputError, ShapeError
 
 log = logging.getLogger(__name__)
@@ -364,7 +364,7 @@ class AX3500:
                 r = parse_reply(sent, bytes(buf), n_values)
                 break
             try:
-                buf += self.serial.read(max(1, self.serial.in_waiting))
+                buf += read_some(self.serial)
             except (serial.SerialException, OSError) as e:
                 raise DeviceError(f"{self.name}: read failed: {e}") from None
         if r.watchdog:
@@ -436,7 +436,7 @@ class AX3500:
                 deadline = self.clock.now() + ok_timeout
                 while b"OK" not in seen and self.clock.now() < deadline:
                     try:
-                        seen += self.serial.read(max(1, self.serial.in_waiting))
+                        seen += read_some(self.serial)
                     except (serial.SerialException, OSError) as e:
                         raise DeviceError(f"{self.name}: read failed: {e}") from None
                 if b"OK" in seen:
