@@ -319,7 +319,7 @@ heading_deg = 0.0
 def test_compass_sends_the_plant_heading_in_its_reference(tmp_path, make_vessel, north, declination, heading,
                                                           sentence, expected):
     mission = write_mission(tmp_path, north, declination, heading)
-    v = make_vessel(None, str(mission), compass_sentence=sentence, speed=5.0)
+    v = make_vessel(None, str(mission), compass_sentence=sentence, speed=5.0, compass_noise_deg=0.0)
     with CompassDriver(v.paths()["compass"]) as compass:
         assert compass.wait_for(lambda: compass.latest() is not None, 3.0)
         h = compass.latest().value
