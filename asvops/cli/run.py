@@ -423,13 +423,16 @@ def _execute(m, prof, *, process: MockProcess | None, speed: float, lockstep: bo
         if mock:
             vessel = MockVessel(process)
             _import_runtime()  # the loop's modules load while the vessel starts (a second each, side by side)
+            from asvops.runtime.config import make_allocator_aside
+
+            allocator = make_allocator_aside(prof)  # and the allocator's kernels, while it finishes starting
             paths = vessel.ports()
             ports = Ports.from_mock(vessel.stable(paths))
             virtual = vessel.clock(paths) if lockstep else None
         else:
             _import_runtime()
             ports = Ports.from_profile(prof, wiring)
-            virtual = None
+            virtual = allocator = None
         # the recording is opened once the ports are known: a run refused before that leaves no file behind
         log_file = open_in_log_dir(log_dir, run_file_name(datetime.now(timezone.utc),
                                                           "joystick" if operator is not None else m.name))
@@ -470,7 +473,8 @@ def _execute(m, prof, *, process: MockProcess | None, speed: float, lockstep: bo
         run = MissionRun(RunConfig(mission=m, profile=prof, ports=ports, log_path=log_path, log_file=log_file,
                                    mock=mock, speed=speed, lockstep=virtual, method=method,
                                    require_redundancy=require_redundancy, operator=operator,
-                                   hold_at_end=hold_at_end, live=viewer), on_progress=progress, on_status=status,
+                                   hold_at_end=hold_at_end, live=viewer, allocator=allocator), on_progress=progress,
+                         on_status=status,
                          confirm=confirm)
         run_box.append(run)
         previous = {}

@@ -9,7 +9,8 @@ thruster loss. Each caller keeps only what differs: where the start pose and the
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+import threading
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -64,6 +65,31 @@ def make_allocator(profile: Profile, method: str = "active_set", tau_max: np.nda
     w = profile.gains.allocation_weights
     return Allocator(profile.B, 0.0, profile.tau_max if tau_max is None else tau_max, method=method,
                      weights=None if np.all(w == 1.0) else w)
+
+
+def make_allocator_aside(profile: Profile) -> Callable[[], Allocator]:
+    """:func:`make_allocator` of ``profile`` on a thread started now; the function returned waits for it and gives
+    the allocator (or raises what building it raised). The CLI starts it while the mock vessel starts, which
+    the loop would otherwise wait out idle: loading the compiled kernels takes a quarter to half a second (a
+    first run after an install compiles them, which takes a while)."""
+    box: list = []
+
+    def build() -> None:
+        try:
+            box.append(make_allocator(profile))
+        except BaseException as exc:  # handed to whoever waits: the pre-flight reports it as before
+            box.append(exc)
+
+    thread = threading.Thread(target=build, name="allocator", daemon=True)
+    thread.start()
+
+    def result() -> Allocator:
+        thread.join()
+        if isinstance(box[0], BaseException):
+            raise box[0]
+        return box[0]
+
+    return result
 
 
 def reduced_tau_max(profile: Profile, disabled: Iterable[int]) -> np.ndarray:

@@ -35,6 +35,7 @@ import numpy as np
 from asvops import __version__
 from asvops.capability import redundancy
 from asvops.clock import WallClock
+from asvops.core.allocation import Allocator
 from asvops.core.model import wrap_angle
 from asvops.core.thrusters import positively_spans, tau_bar_net
 from asvops.devices.compass import CompassDriver
@@ -120,6 +121,8 @@ class RunConfig:
     operator: Operator | None = None  # joystick mode: the operator's demand or station keeping, no mission plan
     hold_at_end: bool = False  # keep station at the last waypoint until stopped, instead of ending the run
     live: object | None = None  # the live view (asvops.recording.live.LiveView): gets what the recorder writes
+    # the profile's allocator, being built aside (runtime.config.make_allocator_aside); None: built by the pre-flight
+    allocator: Callable[[], Allocator] | None = None
 
 
 @dataclass
@@ -363,7 +366,7 @@ class MissionRun:
         notice = threading.Timer(1.0, progress, ("allocator", "compiling the allocator (first run only) …", True))
         notice.daemon = True
         notice.start()
-        self._allocator = make_allocator(prof)
+        self._allocator = cfg.allocator() if cfg.allocator is not None else make_allocator(prof)
         self._allocator.solve(np.zeros(3))
         notice.cancel()
         if time.perf_counter() - t0 > 1.0:
