@@ -157,11 +157,23 @@ class LiveView:
                     self._channels[t].log(d, log_time=lt)
         ch.log(data, log_time=log_time_ns)
 
-    def close(self) -> None:
-        try:
-            self._server.stop()
-        except Exception as exc:  # noqa: BLE001 - stopping a server that is going away must not raise
-            log.debug("stopping the live view: %s", exc)
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Stop serving. The SDK's stop waits for every viewer's connection to close, and one that stopped reading
+        (a laptop gone to sleep) holds it until its connection times out, most of a minute after the run ended:
+        the wait is cut at ``timeout_s`` and the stop goes on behind (it ends with the process)."""
+
+        def stop() -> None:
+            try:
+                self._server.stop()
+            except Exception as exc:  # noqa: BLE001 - stopping a server that is going away must not raise
+                log.debug("stopping the live view: %s", exc)
+
+        stopping = threading.Thread(target=stop, name="live-view-stop", daemon=True)
+        stopping.start()
+        stopping.join(timeout_s)
+        if stopping.is_alive():
+            log.warning("live view: a viewer has not closed its connection within %.0f s; not waiting for it",
+                        timeout_s)
 
     # -- the listener's side (the SDK's threads) ---------------------------------------------------------------
     def _subscribed(self, topic: str) -> None:

@@ -185,3 +185,25 @@ def test_without_live_nothing_listens():
             "print('foxglove' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.stdout.strip() == "False", r.stderr
+
+
+def test_closing_does_not_wait_for_a_viewer_that_stopped_reading():
+    # the SDK's own stop waits for every connection to close; a viewer that reads nothing more (its socket's
+    # buffers full) held a finished run for most of a minute
+    import time
+
+    from asvops.recording.live import LiveView
+
+    view = LiveView(parse_address("127.0.0.1:0"))
+    payload = json.dumps({"text": "x" * 60_000}).encode()
+    with connect(view.url, subprotocols=SUBPROTOCOLS, open_timeout=60, max_queue=1, close_timeout=1) as ws:
+        recv_json(ws, "serverInfo")
+        view.publish(T.EVENTS, 1, payload)
+        ch = next(c for c in recv_json(ws, "advertise")["channels"] if c["topic"] == T.EVENTS)
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": ch["id"]}]}))
+        for i in range(2000):  # far more than the sockets hold (120 MB): the viewer reads none of it
+            view.publish(T.EVENTS, 2 + i, payload)
+        started = time.monotonic()
+        view.close()  # the SDK's stop alone took 40 s here
+        waited = time.monotonic() - started
+    assert waited < 20.0, f"close() waited {waited:.0f} s for the viewer"
