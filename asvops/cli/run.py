@@ -474,8 +474,7 @@ def _execute(m, prof, *, process: MockProcess | None, speed: float, lockstep: bo
                                    mock=mock, speed=speed, lockstep=virtual, method=method,
                                    require_redundancy=require_redundancy, operator=operator,
                                    hold_at_end=hold_at_end, live=viewer, allocator=allocator), on_progress=progress,
-                         on_status=status,
-                         confirm=confirm)
+                         on_status=status, confirm=confirm)
         run_box.append(run)
         previous = {}
         for sig, code, name in ((signal.SIGINT, EXIT_SIGINT, "SIGINT"), (signal.SIGTERM, EXIT_SIGTERM, "SIGTERM")):
