@@ -365,6 +365,8 @@ def test_gps_reports_position_speed_and_course_in_the_frame(tmp_path, make_vesse
         v.hub.commands = [1000, 0, 0, 0, 0, 0]  # M1 full ahead (the hub's watchdog is armed only by a frame)
     with GpsDriver(v.paths()["gps"]) as gps:
         assert v.wait_until(6.0, timeout=5)
+        # the driver's thread may lag the vessel on a busy machine: wait for a fix from after the start
+        assert gps.wait_for(lambda: gps.latest() is not None and seconds(gps.latest().value.time) > 5.0, 10.0)
         fix = gps.latest().value
     truth = v.truth()
     n, e = v.frame.to_ned(fix.lat, fix.lon)
@@ -395,12 +397,18 @@ def test_gps_noise_default_per_profile():
 
 def test_gps_noise_has_the_rms_asked(make_vessel):
     v = make_vessel("usna-sim", gps_noise_m=0.5, gps_rate_hz=20.0, speed=20.0)
+    fixes: list[Fix] = []
+
+    def collect() -> bool:  # drained as they arrive: on a busy machine the driver's thread may lag the vessel
+        while not gps.queue.empty():
+            m = gps.queue.get_nowait().message
+            if isinstance(m, Fix) and m.sentence == "GGA":
+                fixes.append(m)
+        return len(fixes) >= 200
+
     with GpsDriver(v.paths()["gps"], queue_size=4096) as gps:
-        assert v.wait_until(12.0, timeout=5)
-        items = [gps.queue.get_nowait() for _ in range(gps.queue.qsize())]
-    fixes = [i.message for i in items if isinstance(i.message, Fix) and i.message.sentence == "GGA"]
+        wait_until(collect, timeout=30.0, interval=0.02, message="200 GGA fixes through the driver")
     n, e = v.frame.to_ned([f.lat for f in fixes], [f.lon for f in fixes])
-    assert len(fixes) > 150
     assert np.std(n) == pytest.approx(0.5, rel=0.2) and np.std(e) == pytest.approx(0.5, rel=0.2)
 
 
