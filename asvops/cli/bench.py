@@ -489,6 +489,25 @@ def measure_latency(rate_hz: float, seconds: float, profile_name: str = "usna-ta
                for q, p in (("median", 50), ("p99", 99))}}
 
 
+def idle_allocation_us(period_s: float, count: int) -> float:
+    """The median time of usna-sim's N=6 allocation (the smooth demands, warm-started, as the allocation section
+    times it) when each solve follows ``period_s`` of sleep, as a loop's does between its ticks. After the CPU
+    has idled, the first code and data a thread touches are no longer in its caches: on a small virtual machine a
+    6 µs solve then takes tens of µs, which is what the dashboard shows in a real-time loop."""
+    _, B, tau_max = _usna_sim_case()
+    allocator = Allocator(B, 0.0, tau_max)
+    demands = smooth_demands(tau_bar_net(B, tau_max), count)
+    allocator.solve(demands[0])
+    times = []
+    tau = None
+    for d in demands:
+        time.sleep(period_s)
+        r = allocator.solve(d, tau0=tau)
+        tau = r.tau
+        times.append(r.solve_time_s * 1e6)
+    return float(np.median(times))
+
+
 def latency_section(opts: BenchOptions) -> SectionResult:
     """GPS sentence → motor command over real ptys, at 10 and 50 Hz (the run mission loop with its recorder,
     the mock vessel in its own process)."""
@@ -496,20 +515,29 @@ def latency_section(opts: BenchOptions) -> SectionResult:
     result = SectionResult(columns=[("rate_hz", "loop Hz"), ("cycles", "cycles"), ("missed", "missed"),
                                     ("samples", "fixes timed"), ("median_ms", "median ms"), ("p99_ms", "p99 ms"),
                                     ("max_ms", "max ms"), ("in_p99_ms", "p99 in"), ("wait_p99_ms", "p99 wait"),
-                                    ("out_p99_ms", "p99 out"), ("alloc_median_us", "alloc µs")])
+                                    ("out_p99_ms", "p99 out"), ("alloc_median_us", "alloc µs"),
+                                    ("idle_alloc_us", "idle µs")])
     for rate in (10.0, 50.0):
-        result.rows.append(measure_latency(rate, seconds))
+        row = measure_latency(rate, seconds)
+        row["idle_alloc_us"] = idle_allocation_us(1.0 / rate, max(20, min(100, int(seconds * rate / 4))))
+        result.rows.append(row)
     result.checks = [_check(f"latency p99 at {r['rate_hz']:g} Hz, ms", r["p99_ms"], 5.0) for r in result.rows]
     result.checks += [_check(f"missed cycles at {r['rate_hz']:g} Hz", r["missed"], 0) for r in result.rows]
     alloc_us, alloc_source = _allocation_reference(opts)
     result.checks += [_check(f"in-loop allocation median at {r['rate_hz']:g} Hz, × bench's either way",
                              _either_way(r["alloc_median_us"], alloc_us), 2.0) for r in result.rows]
+    # the dashboard's figure is true when a cold start explains it: no more than twice the solve after an idle
+    # period (a solve held up by another thread, the 1.7 ms of issue 15, would be far beyond it)
+    result.checks += [_check(f"in-loop allocation median at {r['rate_hz']:g} Hz ÷ the same solve after a period "
+                             "idle", r["alloc_median_us"] / r["idle_alloc_us"], 2.0) for r in result.rows]
     result.notes.append(f"{seconds:g} s of real time per rate (--samples / 50); usna-tank on AX3500s, GPS 10 Hz. "
                         "A fix is timed when it changed a command. p99 of the parts: in = mock → reader thread, wait = in the queue "
                         "until the tick, out = tick start → the command bytes at the mock.")
     result.notes.append("alloc µs: the median solve time of the allocation in the loop, the dashboard's figure (its "
                         f"p99 is in --json), held against {alloc_source}, {alloc_us:.1f} µs (usna-sim's six "
-                        "thrusters; usna-tank's are a similar six).")
+                        "thrusters; usna-tank's are a similar six). idle µs: that same solve after sleeping one "
+                        "period, as the loop's thread does between ticks: a CPU that has idled starts cold (its "
+                        "caches hold other work), and the dashboard's figure is that cold solve.")
     return result
 
 

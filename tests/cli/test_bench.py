@@ -130,6 +130,9 @@ def test_bench_latency_section_times_fixes_through_the_mock():
         assert checks[f"missed cycles at {rate} Hz"]["limit"] == 0
         in_loop = checks[f"in-loop allocation median at {rate} Hz, × bench's either way"]
         assert in_loop["limit"] == 2.0 and in_loop["value"] >= 1.0
+        idle = checks[f"in-loop allocation median at {rate} Hz ÷ the same solve after a period idle"]
+        row = next(r for r in section["rows"] if r["rate_hz"] == float(rate))
+        assert idle["limit"] == 2.0 and idle["value"] == row["alloc_median_us"] / row["idle_alloc_us"] > 0
 
 
 def test_bench_replay_section_reruns_exactly():
