@@ -342,7 +342,8 @@ def test_compass_follows_a_turning_vessel(tmp_path, make_vessel):
 
     with CompassDriver(v.paths()["compass"], on_receive=on_receive, queue_size=0):
         assert v.wait_until(6.0, timeout=10)
-    assert len(pairs) > 20
+        # the driver's thread may lag the vessel on a busy machine: wait for the sentences themselves
+        wait_until(lambda: len(pairs) > 40, timeout=20.0, message="40 headings through the driver")
     turned = np.ptp(np.degrees(np.unwrap(np.radians([b for _, b, _ in pairs]))))
     assert turned > 5.0
     # each heading is the plant's when it was sent (0.05° rounding): never ahead of the truth when it arrives,
