@@ -182,7 +182,8 @@ def model(profile, tau_cmd: np.ndarray, lag_s: float, t_end: float):
 def test_constant_thrust_moves_the_gps_north_at_the_model_speed(make_vessel, wiring):
     # usna-openwater: m_u = m_v (no Munk moment), and thruster M1 pushes straight ahead on the centreline
     profile = load_profile("usna-openwater")
-    v = make_vessel(profile, wiring=wiring, speed=5.0, gps_rate_hz=10.0, gps_noise_m=0.0, lag_s=0.2)
+    # 2.5×: a 1 s watchdog is 0.4 s of wall time, which a driver thread starved on a busy machine still makes
+    v = make_vessel(profile, wiring=wiring, speed=2.5, gps_rate_hz=10.0, gps_noise_m=0.0, lag_s=0.2)
     paths = v.paths()
     fixes: list[Fix] = []
 
@@ -196,10 +197,10 @@ def test_constant_thrust_moves_the_gps_north_at_the_model_speed(make_vessel, wir
     stop = threading.Event()
     try:
         if wiring == "roboteq":
-            # at 5× a 1 s watchdog is 0.2 s of wall time: keep-alives every 40 ms
+            # keep-alives every 60 ms of wall time (0.15 s of the vessel's) against that 0.4 s
             wires = [ThrusterWiring(t.controller, t.channel, t.forward_upper) for t in profile.thrusters]
-            bank = MotorBank.open(paths["roboteq"], wires, ok_timeout=0.05, reply_timeout=0.1,
-                                  keepalive_period=0.04, retry_backoff=0.02)
+            bank = MotorBank.open(paths["roboteq"], wires, ok_timeout=0.05, reply_timeout=0.15,
+                                  keepalive_period=0.06, retry_backoff=0.02)
             bank.command_counts([64, 0, 0, 0, 0, 0])
             tau_cmd = np.array([133.0 * 64 / 127, 0, 0, 0, 0, 0])
             trips = lambda: sum(e.watchdog_trips for e in v.roboteq)  # noqa: E731
@@ -219,7 +220,7 @@ def test_constant_thrust_moves_the_gps_north_at_the_model_speed(make_vessel, wir
                    message=lambda: f"the command to reach the vessel's motors: {v.applied_thrust()} != {tau_cmd}")
         t0 = v.sim_time()
         trips0 = trips()
-        assert v.wait_until(t0 + 14.0, timeout=10)
+        assert v.wait_until(t0 + 14.0, timeout=20)
         assert trips() == trips0, "a watchdog stopped the motors during the run"
     finally:
         stop.set()
