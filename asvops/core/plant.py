@@ -113,7 +113,12 @@ def step(params: PlantParams, state: PlantState, tau_cmd: np.ndarray, dt: float)
     n = params._tau_max.shape[0]
     # fast path: arrays as the kernel was compiled for (what step returns, and a float64 command vector);
     # anything else is checked and converted once
-    cmd = tau_cmd if _kernel_ready(tau_cmd, n) else _kernel_array(tau_cmd, "tau_cmd", n)
+    if _kernel_ready(tau_cmd, n):
+        cmd = tau_cmd
+    elif type(tau_cmd) is np.ndarray and tau_cmd.shape == (n,) and tau_cmd.dtype == np.float64:
+        cmd = np.array(tau_cmd)  # read-only, as an allocation hands out its τ: a writeable copy, no checks
+    else:
+        cmd = _kernel_array(tau_cmd, "tau_cmd", n)
     p, nu, tau = state.p, state.nu, state.tau
     if not (_kernel_ready(p, 3) and _kernel_ready(nu, 3) and _kernel_ready(tau, n)):
         p, nu, tau = (_kernel_array(p, "state.p", 3), _kernel_array(nu, "state.nu", 3),

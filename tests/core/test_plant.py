@@ -166,8 +166,11 @@ def test_step_checks_its_arguments_at_the_edge_and_leaves_the_command_alone():
     strided[::2] = cmd
     frozen = state.p.copy()
     frozen.flags.writeable = False
+    frozen_cmd = cmd.copy()  # as an allocation hands out its τ
+    frozen_cmd.flags.writeable = False
     for other_state, other_cmd in ((PlantState(state.t, list(state.p), tuple(state.nu), list(state.tau)), list(cmd)),
-                                   (PlantState(state.t, frozen, state.nu, state.tau), strided[::2])):
+                                   (PlantState(state.t, frozen, state.nu, state.tau), strided[::2]),
+                                   (state, frozen_cmd)):
         got = step(params, other_state, other_cmd, 0.1)
         assert np.array_equal(got.p, want.p) and np.array_equal(got.nu, want.nu) and np.array_equal(got.tau, want.tau)
     assert np.array_equal(step(params, state, cmd, 1).p, step(params, state, cmd, 1.0).p)
