@@ -16,6 +16,11 @@ class PhaseAligner:
     (phase 0) is accepted anywhere in [p*, p* + margin]; outside, :meth:`shift` returns δ = wrap(p*), the move of
     A that puts it at p*. Fixes whose phases do not cluster (a GPS rate that does not divide the loop rate,
     spread > T/4) leave the schedule alone.
+
+    One arrival alone later than all the others by more than ``margin`` is left out of max d_i and of the
+    spread: a hiccup (a busy machine, a slow read) misses its own tick but does not hold the ticks late for the
+    whole window, where every punctual fix would wait out the hiccup's lateness. A second arrival as late (the
+    receiver's phase really moved) moves the ticks with them.
     """
 
     def __init__(self, period: float, margin: float, window: int = 8, min_fixes: int = 3) -> None:
@@ -39,10 +44,12 @@ class PhaseAligner:
         phi = [(a - anchor) % T for a in self._arrivals]
         w = 2.0 * math.pi / T
         c = math.atan2(sum(math.sin(w * p) for p in phi), sum(math.cos(w * p) for p in phi)) / w
-        d = [(p - c + T / 2) % T - T / 2 for p in phi]
-        if max(d) - min(d) > T / 4:
+        d = sorted((p - c + T / 2) % T - T / 2 for p in phi)
+        if d[-1] - d[-2] > self.margin:  # a lone late arrival (see the class docstring)
+            d.pop()
+        if d[-1] - d[0] > T / 4:
             return None
-        delta = (c + max(d) + self.margin + T / 2) % T - T / 2
+        delta = (c + d[-1] + self.margin + T / 2) % T - T / 2
         eps = 1e-9 * T  # rounding: a schedule just moved must count as in place
         if -self.margin - eps <= delta <= eps:
             return None

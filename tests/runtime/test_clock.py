@@ -69,3 +69,42 @@ def test_too_few_fixes_give_no_shift_and_bad_arguments_are_refused():
     assert aligner.shift(0.0) is None
     with pytest.raises(ValueError):
         PhaseAligner(0.1, 0.05)
+
+
+@pytest.mark.parametrize("seed", range(100))
+def test_one_late_arrival_does_not_hold_the_punctual_fixes_back(seed):
+    # a hiccup: one read late by more than the margin (up to half a period). Following it would put every tick
+    # of the window that late after the punctual fixes (what the 10 Hz latency bench showed: waits of 26-37 ms)
+    rng = np.random.default_rng(seed)
+    period = float(rng.choice([0.02, 0.1, 0.25]))
+    margin = period / 8
+    spread = rng.uniform(0, margin / 2)
+    late = rng.uniform(margin + spread + 1e-3 * period, period / 2)
+    arrivals = 50.0 + rng.uniform(0, period) + period * np.arange(8) + rng.uniform(0, spread, 8)
+    hiccup = int(rng.integers(0, 8))
+    arrivals[hiccup] += late
+    aligner = PhaseAligner(period, margin)
+    for a in arrivals:
+        aligner.observe(a)
+    anchor = rng.uniform(-10, 10)
+    shift = aligner.shift(anchor) or 0.0
+    punctual = np.delete(arrivals, hiccup)
+    w = waits(punctual, anchor + shift, period)
+    assert np.all(w >= margin - 1e-9) and np.all(w <= 2 * margin + spread + 1e-9), (w, margin, spread, late)
+
+
+@pytest.mark.parametrize("seed", range(50))
+def test_two_arrivals_as_late_move_the_ticks_with_them(seed):
+    # the receiver's phase moved: the first late fix alone is taken for a hiccup, the second is followed
+    rng = np.random.default_rng(seed)
+    period = float(rng.choice([0.02, 0.1, 0.25]))
+    margin = period / 8
+    step = rng.uniform(margin + 1e-3 * period, period / 5)
+    arrivals = 50.0 + rng.uniform(0, period) + period * np.arange(8)
+    arrivals[6:] += step
+    aligner = PhaseAligner(period, margin)
+    for a in arrivals:
+        aligner.observe(a)
+    anchor = rng.uniform(-10, 10)
+    w = waits(arrivals[6:], anchor + (aligner.shift(anchor) or 0.0), period)
+    assert np.all(w >= margin - 1e-9) and np.all(w <= 2 * margin + 1e-9), (w, margin, step)
