@@ -7,7 +7,7 @@ on the recorder or on a port: it drains what the readers queued, runs the pure s
 the motor drivers and the records to the recorder.
 
 Latency from a GPS fix to the thrusters: the anchor A follows the fixes' arrival phase (clock.PhaseAligner),
-so each fix arrives an eighth of a period before a tick, and a fix arriving in the last quarter period before
+so each fix arrives an eighth of a period before a tick, and a fix arriving in the last 3/8 of a period before
 its tick starts the tick at once (the tick time is then the start time, which the recording keeps, so a rerun
 is unchanged). Without that, a fix would wait up to a whole period for its tick.
 
@@ -604,8 +604,8 @@ class MissionRun:
         holding_at_end: float | None = None  # --hold-at-end: when the mission was done and station keeping began
         # the schedule is t_k = anchor + k·T; only the anchor moves, to put ticks just after the fixes arrive
         anchor = t_start
-        # a fix arriving in the last quarter period before its tick starts the tick (_wait_for_tick); the
-        # aligner keeps the fixes there, an eighth of a period early, so a late fix still makes its tick
+        # a fix arriving within aligner.early (3/8 of a period) before its tick starts the tick
+        # (_wait_for_tick); the aligner keeps the fixes an eighth of a period early, so a late fix still makes it
         receiver = ReceiverContext()
         aligner = PhaseAligner(period, period / 8) if cfg.align_to_gps else None
         if aligner is not None:  # lock on from the first tick: the pre-flight already saw the fixes' phase
@@ -614,7 +614,7 @@ class MissionRun:
             anchor += aligner.shift(anchor) or 0.0
         while True:
             scheduled = anchor + k * period
-            if self._wait_for_tick(scheduled, period / 4 if aligner is not None else 0.0):
+            if self._wait_for_tick(scheduled, aligner.early if aligner is not None else 0.0):
                 break
             wall_start = self.clock.now()
             tick = min(scheduled, wall_start)  # a fix that arrives just before its tick starts it at once

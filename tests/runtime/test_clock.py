@@ -108,3 +108,15 @@ def test_two_arrivals_as_late_move_the_ticks_with_them(seed):
     anchor = rng.uniform(-10, 10)
     w = waits(arrivals[6:], anchor + (aligner.shift(anchor) or 0.0), period)
     assert np.all(w >= margin - 1e-9) and np.all(w <= 2 * margin + 1e-9), (w, margin, step)
+
+
+def test_fixes_at_the_far_end_of_the_margin_are_moved_back_inside_the_early_window():
+    # 24 ms before each tick (margin 12.5 ms): they start it at once (early = 37.5 ms), but jitter of a few ms
+    # more would not have, had the band reached 2·margin as the early window once did (the loop's T/4)
+    aligner = PhaseAligner(0.1, 0.0125)
+    assert aligner.early == pytest.approx(0.0375)
+    for k in range(8):
+        aligner.observe(k * 0.1 - 0.024)
+    shift = aligner.shift(0.0)
+    assert shift == pytest.approx(-0.0115)
+    assert waits([k * 0.1 - 0.024 for k in range(8)], shift, 0.1) == pytest.approx(np.full(8, 0.0125))
