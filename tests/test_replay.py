@@ -76,6 +76,33 @@ def test_a_rerun_reproduces_every_command_tau_and_tau_net_exactly(recording, set
     assert "unchanged" in report.commands_changed_text
 
 
+def test_a_rerun_hides_the_heap_from_the_collector_only_while_it_runs(recording, setup):
+    # frozen during the pass (the collector then scans only the pass's own objects), as found afterwards; a
+    # caller that froze its own heap keeps it frozen
+    import gc
+
+    seen = []
+    original = R.writer.RerunComparison.add
+
+    def add(self, rt):
+        seen.append(gc.get_freeze_count())
+        original(self, rt)
+
+    R.writer.RerunComparison.add = add
+    try:
+        assert gc.get_freeze_count() == 0
+        assert R.rerun_recording(recording, setup).exact
+        assert gc.get_freeze_count() == 0 and min(seen) > 0
+        gc.freeze()
+        try:
+            R.rerun_recording(recording, setup)
+            assert gc.get_freeze_count() > 0  # not unfrozen under the caller (some frozen objects died meanwhile)
+        finally:
+            gc.unfreeze()
+    finally:
+        R.writer.RerunComparison.add = original
+
+
 def test_commands_are_the_thrust_maps_integers_tick_by_tick(recording, setup):
     # the rerun computes commands in batches; one scalar call per thruster per tick (as Motors does) must agree,
     # for the AX3500s' counts and for the hub's per-mille

@@ -3,6 +3,7 @@ reruns and compares a whole recording in one pass (``replay log --rerun``), writ
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -135,6 +136,11 @@ def rerun_recording(recording: Recording, setup: Setup, *, stats: LogStats | Non
     extra = PASSTHROUGH_TOPICS if writer is not None else ()
     ticks = counting(read_ticks(recording, observe=observe, extra_topics=extra, on_progress=on_progress))
     cmp = RerunComparison(setup)
+    # what is alive already (modules, compiled kernels, the set-up, the file's index, a caller's heap) outlives
+    # the pass: out of the collector's sight, as in the loop, its full collections scan only the pass's objects
+    freeze = gc.isenabled() and gc.get_freeze_count() == 0
+    if freeze:
+        gc.freeze()
     try:
         for rt in rerun(setup, ticks):
             cmp.add(rt)
@@ -150,6 +156,9 @@ def rerun_recording(recording: Recording, setup: Setup, *, stats: LogStats | Non
             except RecordingError:
                 pass
         raise
+    finally:
+        if freeze:
+            gc.unfreeze()
     report = cmp.result(counted[0], str(writer.path) if writer is not None else None)
     if writer is not None:
         writer.close(report)
