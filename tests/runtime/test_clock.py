@@ -120,3 +120,10 @@ def test_fixes_at_the_far_end_of_the_margin_are_moved_back_inside_the_early_wind
     shift = aligner.shift(0.0)
     assert shift == pytest.approx(-0.0115)
     assert waits([k * 0.1 - 0.024 for k in range(8)], shift, 0.1) == pytest.approx(np.full(8, 0.0125))
+
+
+def test_two_fixes_are_enough_when_asked_and_neither_is_taken_for_a_hiccup():
+    aligner = PhaseAligner(0.1, 0.0125, min_fixes=2)
+    aligner.observe(0.050)
+    aligner.observe(0.170)  # 20 ms later in phase than the first: the ticks follow the later one
+    assert aligner.shift(0.0) == pytest.approx(-0.0175)  # ticks at 82.5 ms (mod 100): 12.5 ms after 70
