@@ -50,8 +50,8 @@ class PhaseAligner:
         w = 2.0 * math.pi / T
         c = math.atan2(sum(math.sin(w * p) for p in phi), sum(math.cos(w * p) for p in phi)) / w
         d = sorted((p - c + T / 2) % T - T / 2 for p in phi)
-        if len(d) > 2 and d[-1] - d[-2] > self.margin:  # a lone late arrival (see the class docstring); of two,
-            #                                                  either may be the late one
+        # a lone late arrival (see the class docstring); of two, either may be the late one
+        if len(d) > 2 and d[-1] - d[-2] > self.margin:
             d.pop()
         if d[-1] - d[0] > T / 4:
             return None
