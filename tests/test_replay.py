@@ -76,7 +76,7 @@ def test_a_rerun_reproduces_every_command_tau_and_tau_net_exactly(recording, set
     assert "unchanged" in report.commands_changed_text
 
 
-def test_a_rerun_hides_the_heap_from_the_collector_only_while_it_runs(recording, setup):
+def test_a_rerun_tunes_the_collector_only_while_it_runs(recording, setup):
     # frozen during the pass (the collector then scans only the pass's own objects), as found afterwards; a
     # caller that froze its own heap keeps it frozen
     import gc
@@ -85,22 +85,28 @@ def test_a_rerun_hides_the_heap_from_the_collector_only_while_it_runs(recording,
     original = R.writer.RerunComparison.add
 
     def add(self, rt):
-        seen.append(gc.get_freeze_count())
+        seen.append((gc.get_freeze_count(), gc.get_threshold()[0]))
         original(self, rt)
 
     R.writer.RerunComparison.add = add
+    threshold = gc.get_threshold()
     try:
         assert gc.get_freeze_count() == 0
         assert R.rerun_recording(recording, setup).exact
-        assert gc.get_freeze_count() == 0 and min(seen) > 0
+        assert gc.get_freeze_count() == 0 and min(f for f, _ in seen) > 0
+        # young collections less often during the pass only
+        assert gc.get_threshold() == threshold and min(y for _, y in seen) > threshold[0]
         gc.freeze()
+        seen.clear()
         try:
             R.rerun_recording(recording, setup)
             assert gc.get_freeze_count() > 0  # not unfrozen under the caller (some frozen objects died meanwhile)
+            assert {y for _, y in seen} == {threshold[0]}  # nor its collector retuned
         finally:
             gc.unfreeze()
     finally:
         R.writer.RerunComparison.add = original
+        gc.set_threshold(*threshold)
 
 
 def test_commands_are_the_thrust_maps_integers_tick_by_tick(recording, setup):

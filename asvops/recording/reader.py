@@ -10,7 +10,9 @@ say how much. What cannot be read at all (missing file, empty file, not MCAP, no
 :class:`RecordingError` naming the file and the problem; nothing else ever escapes.
 
 :meth:`Recording.messages` then re-reads only the blocks it needs and yields ``(topic, log_time_ns, dict)`` in
-log-time order (ties in file order), merging blocks whose time ranges overlap.
+log-time order (ties in file order), merging blocks whose time ranges overlap; a topic given a msgspec Struct type
+is decoded straight into it (only the fields it names are kept, the rest of the JSON is skipped unbuilt: a reader
+of a few fields of the loop's large messages goes three to five times faster).
 """
 
 from __future__ import annotations
@@ -23,13 +25,13 @@ import os
 import stat
 import struct
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-import orjson
+import msgspec
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
@@ -85,27 +87,17 @@ def _parse(cls: Any, body: bytes) -> Any:
 
 
 _raw_decode = json.JSONDecoder().raw_decode
-# an integer past 64 bits is a run of at least 20 digits that does not follow a decimal point (a float's
-# fraction may be that long: orjson reads those exactly), or a minus sign and 19 (below -2**63). Found by mapping
-# every digit to "0", the point and the minus sign to themselves and everything else to " " (bytes.translate,
-# then substring searches: one pass each in C, 5× faster than a regex)
-_DIGITS_TO_ZEROS = bytes(48 if 48 <= i <= 57 else (i if i in (45, 46) else 32) for i in range(256))
-_LONG_INTEGER = b" " + b"0" * 20
-_LONG_NEGATIVE = b"-" + b"0" * 19
+_msgspec_decode = msgspec.json.Decoder().decode
 
 
 def _loads(data: bytes) -> Any:
-    """``json.loads`` of UTF-8 JSON, by orjson (5× faster: decoding is most of the cost of reading a recording).
-    json reads what orjson refuses (NaN and Infinity tokens) and what it would change: an integer past 64 bits,
-    which orjson makes a float (any such has 20 digits in a row, not after a decimal point, or a minus sign and 19);
-    json also reads
-    what neither does, for its error."""
-    shape = data.translate(_DIGITS_TO_ZEROS)
-    if _LONG_INTEGER not in shape and _LONG_NEGATIVE not in shape and not shape.startswith(_LONG_INTEGER[1:]):
-        try:
-            return orjson.loads(data)
-        except orjson.JSONDecodeError:
-            pass
+    """``json.loads`` of UTF-8 JSON, by msgspec (decoding is most of the cost of reading a recording, and msgspec
+    decodes the loop's messages 5-8× faster than json; it keeps integers past 64 bits exact, as json does). json
+    reads what msgspec refuses: NaN and Infinity tokens, and (for its error) what neither reads."""
+    try:
+        return _msgspec_decode(data)
+    except (msgspec.DecodeError, RecursionError):
+        pass
     text = data.decode("utf-8")
     try:
         obj, end = _raw_decode(text)
@@ -114,6 +106,27 @@ def _loads(data: bytes) -> Any:
     except ValueError:
         pass
     return json.loads(text)  # leading/trailing whitespace, or the proper error
+
+
+class _StructDecoder:
+    """JSON bytes into a ``msgspec.Struct`` type; what msgspec does not read directly (NaN and Infinity tokens:
+    json's) is read by :func:`_loads` and converted. ValueError if the JSON is not an object of the Struct."""
+
+    def __init__(self, struct_type: type) -> None:
+        self.type = struct_type
+        self._decode = msgspec.json.Decoder(struct_type).decode
+
+    def __call__(self, data: bytes) -> Any:
+        try:
+            return self._decode(data)
+        except msgspec.ValidationError as exc:  # well-formed JSON, but not an object of this kind
+            raise ValueError(str(exc)) from None
+        except (msgspec.DecodeError, RecursionError):
+            pass
+        try:
+            return msgspec.convert(_loads(data), self.type)
+        except msgspec.ValidationError as exc:
+            raise ValueError(str(exc)) from None
 
 
 def _opname(opcode: int) -> str:
@@ -157,16 +170,25 @@ _UNDECODABLE = object()
 def _wanted_messages(buf: bytes, wanted: set[int], lo: int, hi: int) -> list[tuple[int, int, bytes]]:
     """``(channel id, log time, data)`` of the messages in ``buf`` (records packed as :func:`_records` reads
     them) on the channels ``wanted``, logged in ``[lo, hi)``; the others are skipped by their header alone (a
-    recording is mostly raw bytes that a reader of the loop's topics never needs). _Damage as _records."""
+    recording is mostly raw bytes that a reader of the loop's topics never needs). _Damage as _records.
+    (:func:`_record_spans` written out in the loop: this runs once per record of every block read.)"""
     out = []
-    head, size = _MESSAGE_HEAD, _MESSAGE_HEAD.size
-    for pos, opcode, length in _record_spans(buf):
+    head, ids, size = _RECORD_HEAD.unpack_from, _MESSAGE_IDS.unpack_from, _MESSAGE_HEAD.size
+    pos, n = 0, len(buf)
+    while pos < n:
+        if n - pos < 9:
+            raise _Damage(f"record header cut short at byte {pos}")
+        opcode, length = head(buf, pos)
+        end = pos + 9 + length
+        if end > n:
+            raise _Damage(f"{_opname(opcode)} record at byte {pos} runs past the end")
         if opcode == _MESSAGE_OPCODE:
             if length < size:
                 raise _Damage(f"message record of {length} bytes is too short")
-            cid, _seq, t, _pub = head.unpack_from(buf, pos + 9)
+            cid, t = ids(buf, pos + 9)
             if cid in wanted and lo <= t < hi:
-                out.append((cid, t, buf[pos + 9 + size:pos + 9 + length]))
+                out.append((cid, t, buf[pos + 9 + size:end]))
+        pos = end
     return out
 
 
@@ -299,10 +321,12 @@ class Recording:
         return out
 
     def messages(self, topics: str | Iterable[str] | None = None, *, start_ns: int | None = None,
-                 end_ns: int | None = None) -> Iterator[tuple[str, int, dict]]:
+                 end_ns: int | None = None, types: Mapping[str, type] | None = None) -> Iterator[tuple[str, int, Any]]:
         """``(topic, log_time_ns, message)`` in log-time order (ties in file order), optionally only ``topics``
-        and log times in ``[start_ns, end_ns)``. A message whose JSON does not decode is skipped (counted in
-        ``decode_errors``, logged)."""
+        and log times in ``[start_ns, end_ns)``. A message is a dict, or on a topic that ``types`` maps to a
+        ``msgspec.Struct`` type, an instance of it: the JSON object's keys that the Struct names (each as json
+        reads it, a missing one the field's default), the others skipped. A message whose JSON does not decode
+        (or, for a Struct, is not an object) is skipped (counted in ``decode_errors``, logged)."""
         if isinstance(topics, str):
             topics = [topics]
         names = None if topics is None else set(topics)
@@ -311,7 +335,9 @@ class Recording:
         hi = 2**64 if end_ns is None else int(end_ns)
         blocks = [b for b in self._blocks if b.channels & wanted and b.t_max >= lo and b.t_min < hi]
         blocks.sort(key=lambda b: (b.t_min, b.offset))
-        return self._merge(blocks, wanted, lo, hi)
+        decoders = {cid: _StructDecoder(types[ch.topic]) for cid, ch in self._channels.items()
+                    if cid in wanted and types and ch.topic in types}
+        return self._merge(blocks, wanted, lo, hi, decoders)
 
     def _load(self, f: Any, block: _Block, wanted: set[int], lo: int, hi: int) -> list[tuple[int, int, bytes]]:
         f.seek(block.offset)
@@ -320,7 +346,8 @@ class Recording:
             raise _Damage("the file is shorter than when it was opened")
         return _wanted_messages(_chunk_data(buf[9:])[1] if block.chunk else buf, wanted, lo, hi)
 
-    def _merge(self, blocks: list[_Block], wanted: set[int], lo: int, hi: int) -> Iterator[tuple[str, int, dict]]:
+    def _merge(self, blocks: list[_Block], wanted: set[int], lo: int, hi: int,
+               decoders: dict[int, "_StructDecoder"]) -> Iterator[tuple[str, int, Any]]:
         if not blocks:
             return
         heap: list[tuple[int, int, int, int, bytes]] = []
@@ -338,7 +365,7 @@ class Recording:
                         if times == sorted(times) and (i == len(blocks) or not times or blocks[i].t_min > times[-1]
                                                        or (blocks[i].t_min == times[-1] and blocks[i].offset > b.offset)):
                             for cid, t, data in msgs:
-                                msg = self._decoded(cid, data)
+                                msg = self._decoded(cid, data, decoders)
                                 if msg is not _UNDECODABLE:
                                     yield self._channels[cid].topic, t, msg
                             continue
@@ -352,16 +379,18 @@ class Recording:
                     if not heap:
                         continue
                     t, _, _, cid, data = heapq.heappop(heap)
-                    msg = self._decoded(cid, data)
+                    msg = self._decoded(cid, data, decoders)
                     if msg is not _UNDECODABLE:
                         yield self._channels[cid].topic, t, msg
         except (OSError, _Damage) as exc:
             raise RecordingError(f"{self.path}: changed or became unreadable while being read: {exc}") from None
 
-    def _decoded(self, cid: int, data: bytes) -> Any:
-        """The message's JSON, or _UNDECODABLE (counted in ``decode_errors``, the first one logged)."""
+    def _decoded(self, cid: int, data: bytes, decoders: dict[int, "_StructDecoder"]) -> Any:
+        """The message's JSON (into its Struct, if ``decoders`` has one for the channel), or _UNDECODABLE
+        (counted in ``decode_errors``, the first one logged)."""
         try:
-            return _loads(data)
+            decoder = decoders.get(cid)
+            return _loads(data) if decoder is None else decoder(data)
         except (ValueError, UnicodeDecodeError, RecursionError) as exc:
             self.decode_errors += 1
             if self.decode_errors == 1:

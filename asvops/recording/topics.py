@@ -953,6 +953,13 @@ def step_inputs(t: float, fixes: Iterable[Any] = (), headings: Iterable[Any] = (
 
 
 def _decode_fix(f: Any) -> tuple:
+    if type(f) is dict and "nonfinite" not in f:  # the usual fix, every field a number of its kind: as below
+        t, north, east, quality = f.get("t"), f.get("north"), f.get("east"), f.get("quality")
+        sats, hdop, sn, se = f.get("satellites"), f.get("hdop"), f.get("sigma_north"), f.get("sigma_east")
+        if (type(t) is float and type(north) is float and type(east) is float and type(quality) is int
+                and (sats is None or type(sats) is int) and (hdop is None or type(hdop) is float)
+                and (sn is None or type(sn) is float) and (se is None or type(se) is float)):
+            return t, north, east, quality, sats, hdop, sn, se
     if isinstance(f, list):  # the older form: [t, north, east, quality, satellites|null, hdop|null]
         return (_unexact(f[0]), _unexact(f[1]), _unexact(f[2]), int(f[3]), None if f[4] is None else int(f[4]),
                 None if f[5] is None else _unexact(f[5]), None, None)
@@ -965,6 +972,10 @@ def _decode_fix(f: Any) -> tuple:
 
 
 def _decode_heading(h: Any) -> tuple:
+    if type(h) is dict and "nonfinite" not in h:
+        t, psi = h.get("t"), h.get("psi")
+        if type(t) is float and type(psi) is float:
+            return t, psi
     if isinstance(h, list):  # the older form: [t, psi]
         return _unexact(h[0]), _unexact(h[1])
     return _get_exact(h, "t"), _get_exact(h, "psi")

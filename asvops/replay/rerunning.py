@@ -169,8 +169,9 @@ class RerunComparison:
         self.ticks += 1
         self.rec.add(r.estimate, r.reference, r.held, r.saturated, r.solve_time_s)
         a = out.allocation
-        self.new.add(None if out.estimate is None else out.estimate.p, out.reference.p_d, out.hold is not None,
-                     None if a is None else a.saturated.any(), None if a is None else a.solve_time_s)
+        self.new.add(None if out.estimate is None else out.estimate.p.tolist(), out.reference.p_d.tolist(),
+                     out.hold is not None, None if a is None else a.saturated.any(),
+                     None if a is None else a.solve_time_s)
         if r.tau_n is not None and len(r.tau_n) == self.n:
             d = _max_abs_diff(r.tau_n, rt.tau.tolist())
             if d > self.max_tau:

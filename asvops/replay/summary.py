@@ -24,12 +24,14 @@ def _pct(values: Sequence[float], q: float) -> float | None:
     return float(np.percentile(values, q)) if len(values) else None
 
 
-def _rows(rows: list) -> np.ndarray:
-    """(n, 3) float64 of rows of three entries: numbers as they are, None and anything else NaN."""
+def _rows(flat: list) -> np.ndarray:
+    """(n, 3) float64 of rows of three entries laid end to end: numbers as they are, None and anything else
+    NaN."""
     try:
-        return np.array(rows, dtype=np.float64)
+        a = np.array(flat, dtype=np.float64)
     except (TypeError, ValueError):
-        return np.array([[float(x) if _number_or_none(x) and x is not None else math.nan for x in r] for r in rows])
+        a = np.array([float(x) if _number_or_none(x) and x is not None else math.nan for x in flat])
+    return a.reshape(-1, 3)
 
 
 class Side:
@@ -42,6 +44,7 @@ class Side:
 
     def __init__(self, rate_hz: float = math.inf) -> None:
         self.rate_hz = rate_hz  # the ticks' rate, for the final error's window (inf: the last tick alone)
+        # three entries a tick, end to end: numbers, which the collector need not follow, not a list each tick
         self.estimates: list = []
         self.references: list = []
         self.ticks = self.saturated = self.held = 0
@@ -49,6 +52,7 @@ class Side:
 
     def add(self, estimate: Sequence | None, reference: Sequence | None, held: bool, saturated: bool | None,
             solve_time_s: float | None) -> None:
+        """One tick: ``estimate`` and ``reference`` (p and p_d) three entries each, or None."""
         self.ticks += 1
         if held:
             self.held += 1
@@ -57,8 +61,8 @@ class Side:
         if solve_time_s is not None:
             self.solve_times.append(solve_time_s)
         if estimate is not None and reference is not None:
-            self.estimates.append(estimate)
-            self.references.append(reference)
+            self.estimates.extend(estimate)
+            self.references.extend(reference)
 
     def result(self) -> dict:
         """``max_abs_error``/``rms_error``/``final_abs_error`` ({north, east, heading}: m, m, degrees; None

@@ -5,6 +5,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
+from typing import Any
+
+import msgspec
 
 from asvops.errors import InputError, RecordingError
 from asvops.recording import topics as T
@@ -15,6 +18,40 @@ TICK_TOPICS = (T.LOOP_INPUTS, T.STATE_ESTIMATE, T.CONTROL_REFERENCE, T.CONTROL_T
                T.MOTORS_COMMAND)
 CONTEXT_TOPICS = (T.RUN_PLAN, T.EVENTS, T.GPS_FIX_DETAIL)
 _PROGRESS_EVERY = 2048  # messages between progress callbacks
+
+
+# What read_ticks reads of each tick topic but /loop/inputs: the fields it uses, each as the JSON has it (None
+# when missing); the rest of these large messages (covariances, per-thruster objects) is skipped unbuilt.
+class _Estimate(msgspec.Struct, gc=False):
+    p: Any = None
+
+
+class _Reference(msgspec.Struct, gc=False):
+    p_d: Any = None
+
+
+class _Tracking(msgspec.Struct, gc=False):
+    t: Any = None
+    tau_net: Any = None
+    hold: Any = None
+
+
+class _Allocation(msgspec.Struct, gc=False):
+    t: Any = None
+    saturated: Any = None
+    solve_time_s: Any = None
+
+
+class _Command(msgspec.Struct, gc=False):
+    t: Any = None
+    tau_N: Any = None
+    commands: Any = None
+    sequence: Any = None
+    wiring: Any = None
+
+
+_TICK_TYPES = {T.STATE_ESTIMATE: _Estimate, T.CONTROL_REFERENCE: _Reference, T.CONTROL_TRACKING: _Tracking,
+               T.ALLOCATION: _Allocation, T.MOTORS_COMMAND: _Command}
 
 
 # ------------------------------------------------------------------------------------------------------ reading
@@ -119,7 +156,7 @@ def read_ticks(recording: Recording, *, decode_inputs: bool = True,
     INPUTS, EST, REF, TRK, ALLOC, CMD = TICK_TOPICS
     in_ticks = frozenset(TICK_TOPICS)
     plans: list[dict] = []
-    for topic, log_ns, msg in recording.messages(wanted):
+    for topic, log_ns, msg in recording.messages(wanted, types=_TICK_TYPES):
         done += 1
         if on_progress is not None and done % _PROGRESS_EVERY == 0:
             on_progress(done, total)
@@ -143,29 +180,28 @@ def read_ticks(recording: Recording, *, decode_inputs: bool = True,
             continue
         # the shapes are checked (cheaply): a salvaged file is read as it is, and must not break the arithmetic
         if topic == EST:
-            cur.estimate = _three(msg.get("p"))
+            cur.estimate = _three(msg.p)
         elif topic == REF:
-            cur.reference = _three(msg.get("p_d"))
-        elif msg.get("t") != cur.t:  # the tracking, allocation and command of this tick carry its time
+            cur.reference = _three(msg.p_d)
+        elif msg.t != cur.t:  # the tracking, allocation and command of this tick carry its time
             continue
         elif topic == TRK:
             cur.tracked = True
-            cur.tau_net = _three(msg.get("tau_net"))
-            hold = msg.get("hold")
+            cur.tau_net = _three(msg.tau_net)
+            hold = msg.hold
             cur.hold = hold if hold is None or isinstance(hold, str) else str(hold)
         elif topic == ALLOC:
-            sat = msg.get("saturated")
+            sat = msg.saturated
             cur.saturated = (True in sat) if isinstance(sat, list) else None
-            st = msg.get("solve_time_s")
+            st = msg.solve_time_s
             cur.solve_time_s = st if isinstance(st, (int, float)) and not isinstance(st, bool) else None
         else:  # CMD
-            tau = msg.get("tau_N")
-            cmd = msg.get("commands")
+            tau, cmd = msg.tau_N, msg.commands
             if type(tau) is list and type(cmd) is list and len(tau) == len(cmd):
                 cur.tau_n, cur.commands = tau, cmd
-            seq = msg.get("sequence")
+            seq = msg.sequence
             cur.sequence = seq if type(seq) is int else None
-            cur.wiring = msg.get("wiring") if isinstance(msg.get("wiring"), str) else None
+            cur.wiring = msg.wiring if isinstance(msg.wiring, str) else None
     if cur is not None:
         yield cur.freeze()
     if on_progress is not None:

@@ -109,6 +109,9 @@ class RerunWriter:
             raise RecordingError(f"writing the rerun to {self.path} failed: {self._rec.error}")
 
 
+_YOUNG_THRESHOLD = 14_000  # new objects less freed ones between young collections during a rerun (default 700)
+
+
 def rerun_recording(recording: Recording, setup: Setup, *, stats: LogStats | None = None,
                     out: str | Path | IO[bytes] | None = None,
                     on_progress: Callable[[int, int], None] | None = None) -> RerunReport:
@@ -137,10 +140,15 @@ def rerun_recording(recording: Recording, setup: Setup, *, stats: LogStats | Non
     ticks = counting(read_ticks(recording, observe=observe, extra_topics=extra, on_progress=on_progress))
     cmp = RerunComparison(setup)
     # what is alive already (modules, compiled kernels, the set-up, the file's index, a caller's heap) outlives
-    # the pass: out of the collector's sight, as in the loop, its full collections scan only the pass's objects
+    # the pass: out of the collector's sight, as in the loop, its full collections scan only the pass's objects.
+    # And the young generation is collected at 14,000 objects more than at the last collection, not 700: the
+    # rerun holds a batch of ticks alive (rerun's batch), and every young collection scanned it again (650
+    # collections, 0.2 s of an hour at 10 Hz; now one or two)
     freeze = gc.isenabled() and gc.get_freeze_count() == 0
+    threshold = gc.get_threshold()
     if freeze:
         gc.freeze()
+        gc.set_threshold(max(threshold[0], _YOUNG_THRESHOLD), *threshold[1:])
     try:
         for rt in rerun(setup, ticks):
             cmp.add(rt)
@@ -159,6 +167,7 @@ def rerun_recording(recording: Recording, setup: Setup, *, stats: LogStats | Non
     finally:
         if freeze:
             gc.unfreeze()
+            gc.set_threshold(*threshold)
     report = cmp.result(counted[0], str(writer.path) if writer is not None else None)
     if writer is not None:
         writer.close(report)

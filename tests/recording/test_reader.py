@@ -3,9 +3,12 @@ log-time ordered, filtered iteration."""
 
 import io
 import json
+import math
 import os
 import random
+from typing import Any
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -318,7 +321,7 @@ def test_messages_iterates_lazily_in_bounded_memory(tmp_path):
     b'{"n":NaN,"i":-Infinity}', b' {"a":1} ', b'{"u":"\\u00e9\\ud83d\\ude00"}', b'{"f":0.1234567890123456789012}',
     b'[18446744073709551615, 9223372036854775807, -9223372036854775808]', b'{"deep":' + b"[" * 50 + b"]" * 50 + b"}"])
 def test_messages_decode_exactly_as_json_reads_them(data):
-    """orjson reads the messages (it is faster); wherever it would read differently, json does."""
+    """msgspec reads the messages (it is faster); wherever it would read differently, json does."""
     from asvops.recording.reader import _loads
 
     got, want = _loads(data), json.loads(data)
@@ -331,3 +334,53 @@ def test_what_json_refuses_is_refused(data):
 
     with pytest.raises((ValueError, UnicodeDecodeError)):
         _loads(data)
+
+
+# --------------------------------------------------------------------------------------------- typed messages
+
+class _Pose(msgspec.Struct):
+    p: Any = None
+    t: Any = None
+
+
+_JSON = st.recursive(st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=False)
+                     | st.text(max_size=6), lambda kids: st.lists(kids, max_size=3)
+                     | st.dictionaries(st.text(max_size=3), kids, max_size=3), max_leaves=12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(st.sampled_from(["p", "t", "q", "cov", ""]), _JSON, max_size=5))
+def test_a_struct_gets_each_field_as_json_reads_it(message):
+    """Into a Struct: each field it names as the dict json reads would hold (a missing one None), the other
+    keys skipped; integers past 64 bits exact."""
+    from asvops.recording.reader import _StructDecoder
+
+    data = json.dumps(message).encode()
+    got, want = _StructDecoder(_Pose)(data), json.loads(data)
+    for name in ("p", "t"):
+        assert json.dumps(getattr(got, name)) == json.dumps(want.get(name))
+
+
+def test_a_struct_reads_what_only_json_reads_and_refuses_what_is_not_an_object():
+    from asvops.recording.reader import _StructDecoder
+
+    got = _StructDecoder(_Pose)(b'{"p":[NaN,1.0,-Infinity],"x":1}')  # msgspec refuses the tokens, json reads them
+    assert np.isnan(got.p[0]) and got.p[1:] == [1.0, -math.inf] and got.t is None
+    for data in (b"[1.0,2.0,3.0]", b"3", b'{"p":', b'{"p": 1}x'):
+        with pytest.raises(ValueError):
+            _StructDecoder(_Pose)(data)
+
+
+def test_typed_topics_read_into_their_struct_and_a_message_that_is_not_one_is_skipped(tmp_path, caplog):
+    msgs = [(T.STATE_ESTIMATE, T0 + i * 100_000_000, {"t": i / 10, "p": [1.0, 2.0, 3.0], "nu": [0.0, 0.0, 0.0]})
+            for i in range(5)] + [(T.EVENTS, T0 + 1, T.log_message(T0 + 1, "info", "hello"))]
+    blob = bytearray(record(msgs, chunked=False))
+    at = blob.find(b'{"t":0.2,')  # the third estimate's JSON, whose length stays as it was
+    end = blob.index(b"}", at) + 1
+    blob[at:end] = b"[" + b" " * (end - at - 2) + b"]"  # still JSON, but an array, not an object
+    r = open_recording(write(tmp_path, bytes(blob)))
+    read = list(r.messages([T.STATE_ESTIMATE, T.EVENTS], types={T.STATE_ESTIMATE: _Pose}))
+    poses = [(t, m) for topic, t, m in read if topic == T.STATE_ESTIMATE]
+    assert [m.t for _, m in poses] == [0.0, 0.1, 0.3, 0.4] and all(m.p == [1.0, 2.0, 3.0] for _, m in poses)
+    assert [m["message"] for topic, _, m in read if topic == T.EVENTS] == ["hello"]  # not typed: a dict
+    assert r.decode_errors == 1 and "not valid JSON" in caplog.text
