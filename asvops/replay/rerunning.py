@@ -7,6 +7,7 @@ import math
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from itertools import islice
 
 import numpy as np
 
@@ -51,7 +52,7 @@ def rerun(setup: Setup, ticks: Iterable[RecordedTick], *, batch: int = 256) -> I
     zero = np.zeros(params.allocator.n)
     pending: list[tuple[RecordedTick, StepOutput, np.ndarray, float]] = []
     perf = time.perf_counter
-    for rt in ticks:
+    for rt in _read_ahead(ticks, batch):
         if rt.inputs is None:
             raise InputError("rerun: a tick without decoded inputs (read it with read_ticks(decode_inputs=True))")
         for plan in rt.plans:
@@ -69,6 +70,14 @@ def rerun(setup: Setup, ticks: Iterable[RecordedTick], *, batch: int = 256) -> I
         if stop:
             return
     yield from _with_commands(setup, pending)
+
+
+def _read_ahead(ticks: Iterable[RecordedTick], batch: int) -> Iterator[RecordedTick]:
+    """``ticks``, read ``batch`` at a time: reading and stepping one after the other, not tick by tick, keeps
+    each in the processor's caches."""
+    it = iter(ticks)
+    while chunk := list(islice(it, batch)):
+        yield from chunk
 
 
 def _with_commands(setup: Setup, pending: list) -> Iterator[RerunTick]:
