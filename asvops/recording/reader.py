@@ -430,7 +430,8 @@ class Recording:
         counts: dict[int, int] = {}
         t_min, t_max = 2**64, -1
         last_summary = self._summary_raw
-        head, mhead = _RECORD_HEAD.unpack_from, _MESSAGE_IDS.unpack_from
+        head, mhead, size = _RECORD_HEAD.unpack_from, _MESSAGE_IDS.unpack_from, _MESSAGE_HEAD.size
+        message = _MESSAGE_OPCODE  # a plain int: comparing with the enum member costs 8× as much, per record
         at, n = 0, len(data)
         while at < n:
             if n - at < 9:
@@ -439,8 +440,8 @@ class Recording:
             start, at = at + 9, at + 9 + length
             if at > n:
                 raise _Damage(f"{_opname(opcode)} record at byte {start - 9} of the chunk runs past its end")
-            if opcode == Opcode.MESSAGE:
-                if length < _MESSAGE_HEAD.size:
+            if opcode == message:
+                if length < size:
                     raise _Damage(f"message record of {length} bytes is too short")
                 cid, t = mhead(data, start)
                 c = counts.get(cid)
@@ -454,7 +455,7 @@ class Recording:
                 if t > t_max:
                     t_max = t
                 if cid in summary_ids and (last_summary is None or t >= last_summary[0]):
-                    last_summary = (t, data[start + _MESSAGE_HEAD.size:at])
+                    last_summary = (t, data[start + size:at])
             elif opcode == Opcode.SCHEMA:
                 _define(schemas, None, _parse(Schema, data[start:at]))
             elif opcode == Opcode.CHANNEL:
