@@ -120,13 +120,13 @@ class _StructDecoder:
         try:
             return self._decode(data)
         except msgspec.ValidationError as exc:  # well-formed JSON, but not an object of this kind
-            raise ValueError(str(exc)) from None
+            raise ValueError(f"valid JSON, but not a {self.type.__name__}: {exc}") from None
         except (msgspec.DecodeError, RecursionError):
             pass
         try:
             return msgspec.convert(_loads(data), self.type)
         except msgspec.ValidationError as exc:
-            raise ValueError(str(exc)) from None
+            raise ValueError(f"valid JSON, but not a {self.type.__name__}: {exc}") from None
 
 
 def _opname(opcode: int) -> str:
@@ -394,7 +394,7 @@ class Recording:
         except (ValueError, UnicodeDecodeError, RecursionError) as exc:
             self.decode_errors += 1
             if self.decode_errors == 1:
-                log.warning("%s: a message on %s is not valid JSON (%s); skipped", self.path,
+                log.warning("%s: a message on %s does not decode (%s); skipped", self.path,
                             self._channels[cid].topic, exc)
             return _UNDECODABLE
 

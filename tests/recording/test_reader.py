@@ -302,7 +302,7 @@ def test_unchunked_damage_inside_json_is_skipped_when_iterating(tmp_path, small_
     r = open_recording(write(tmp_path, bytes(blob)))
     ticks = [m["tick"] for _, _, m in r.messages(T.LOOP_TIMING)]
     assert 60 not in ticks and len(ticks) == 119 and r.decode_errors == 1
-    assert "not valid JSON" in caplog.text
+    assert "does not decode" in caplog.text
 
 
 def test_messages_iterates_lazily_in_bounded_memory(tmp_path):
@@ -383,4 +383,4 @@ def test_typed_topics_read_into_their_struct_and_a_message_that_is_not_one_is_sk
     poses = [(t, m) for topic, t, m in read if topic == T.STATE_ESTIMATE]
     assert [m.t for _, m in poses] == [0.0, 0.1, 0.3, 0.4] and all(m.p == [1.0, 2.0, 3.0] for _, m in poses)
     assert [m["message"] for topic, _, m in read if topic == T.EVENTS] == ["hello"]  # not typed: a dict
-    assert r.decode_errors == 1 and "not valid JSON" in caplog.text
+    assert r.decode_errors == 1 and "valid JSON, but not a _Pose" in caplog.text
