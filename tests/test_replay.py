@@ -335,3 +335,20 @@ def test_benchmark_rerun_reports_speed_and_reproduces_its_own_recording():
     assert result["x_real_time"] == pytest.approx(result["duration_s"] / result["wall_s"])
     assert result["ticks_per_s"] == pytest.approx(result["ticks"] / result["wall_s"])
     assert math.isfinite(result["x_real_time_cpu"]) and result["file_bytes"] > 0
+
+
+def test_a_reading_error_comes_after_every_tick_read_before_it(recording, setup):
+    """The rerun reads ahead, but a tick that does not read stops it only after the ticks before it are rerun."""
+    ticks = list(R.read_ticks(recording))
+    assert len(ticks) > 300
+
+    def damaged_at(k):
+        yield from ticks[:k]
+        raise RecordingError("a /loop/inputs message does not decode")
+
+    for k in (0, 1, 255, 256, 257, 300):
+        rerun = []
+        with pytest.raises(RecordingError, match="does not decode"):
+            for rt in R.rerun(setup, damaged_at(k)):
+                rerun.append(rt.recorded)
+        assert rerun == ticks[:k]  # the same objects, in order

@@ -41,8 +41,9 @@ def rerun(setup: Setup, ticks: Iterable[RecordedTick], *, batch: int = 256) -> I
     """Feed each recorded tick's inputs through the step at its recorded tick time, in order, from the state
     before the first tick; yield a :class:`RerunTick` per tick. A re-plan recorded before a tick is made again
     before it (:meth:`Setup.replanned`). Like the loop, it stops after a tick that aborts or that finds the
-    mission done. Ticks are stepped ``batch`` at a time (their commands are then
-    computed together), but each is yielded in order with nothing skipped.
+    mission done. Ticks are read and stepped ``batch`` at a time (their commands are then computed together),
+    but each is yielded in order with nothing skipped: an error (a tick that does not read or step) comes after
+    every tick before it.
 
     Raises:
         InputError: a tick without decoded inputs.
@@ -52,31 +53,44 @@ def rerun(setup: Setup, ticks: Iterable[RecordedTick], *, batch: int = 256) -> I
     zero = np.zeros(params.allocator.n)
     pending: list[tuple[RecordedTick, StepOutput, np.ndarray, float]] = []
     perf = time.perf_counter
-    for rt in _read_ahead(ticks, batch):
-        if rt.inputs is None:
-            raise InputError("rerun: a tick without decoded inputs (read it with read_ticks(decode_inputs=True))")
-        for plan in rt.plans:
-            if plan.get("reason", "start") != "start":  # the first plan is the set-up's own
-                params, state = setup.replanned(params, state, plan)
-        t0 = perf()
-        state, out = step(params, state, rt.inputs, rt.t)
-        dt = perf() - t0
-        pending.append((rt, out, out.tau if out.abort is None else zero, dt, params))
-        # a --hold-at-end run went on keeping station after its mission was done (its plan is in the recording)
-        stop = out.abort is not None or (out.phase.kind == "done" and not setup.hold_at_end)
-        if stop or len(pending) >= batch:
-            yield from _with_commands(setup, pending)
-            pending = []
-        if stop:
-            return
+    try:
+        for rt in _read_ahead(ticks, batch):
+            if rt.inputs is None:
+                raise InputError("rerun: a tick without decoded inputs (read it with read_ticks(decode_inputs=True))")
+            for plan in rt.plans:
+                if plan.get("reason", "start") != "start":  # the first plan is the set-up's own
+                    params, state = setup.replanned(params, state, plan)
+            t0 = perf()
+            state, out = step(params, state, rt.inputs, rt.t)
+            dt = perf() - t0
+            pending.append((rt, out, out.tau if out.abort is None else zero, dt, params))
+            # a --hold-at-end run went on keeping station after its mission was done (its plan is in the recording)
+            stop = out.abort is not None or (out.phase.kind == "done" and not setup.hold_at_end)
+            if stop or len(pending) >= batch:
+                done, pending = pending, []
+                yield from _with_commands(setup, done)
+            if stop:
+                return
+    except Exception:
+        yield from _with_commands(setup, pending)  # the ticks stepped before the error
+        raise
     yield from _with_commands(setup, pending)
 
 
 def _read_ahead(ticks: Iterable[RecordedTick], batch: int) -> Iterator[RecordedTick]:
     """``ticks``, read ``batch`` at a time: reading and stepping one after the other, not tick by tick, keeps
-    each in the processor's caches."""
+    each in the processor's caches. A reading error comes after the ticks read before it, as it would
+    without the read-ahead (a rerun that meets a damaged tick keeps every tick before it)."""
     it = iter(ticks)
-    while chunk := list(islice(it, batch)):
+    while True:
+        chunk: list[RecordedTick] = []
+        try:
+            chunk.extend(islice(it, batch))
+        except Exception:
+            yield from chunk
+            raise
+        if not chunk:
+            return
         yield from chunk
 
 
