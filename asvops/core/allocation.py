@@ -75,6 +75,7 @@ import math
 import time
 from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numba import njit
 
@@ -640,8 +641,7 @@ def _kernel(B, lo, hi, bn, t, tau, iw, fw, sat, mode, iter_stop, max_iter):  # p
 # Python API
 
 
-@dataclass(frozen=True, slots=True)
-class AllocationResult:
+class AllocationResult(msgspec.Struct, frozen=True, eq=False, gc=False):  # holds arrays: compared by identity
     """One allocation.
 
     Attributes:

@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import msgspec
 import numpy as np
 from numba import njit
 
@@ -183,8 +184,7 @@ def initial_state(params: ControllerParams, d_hat0: Any) -> ControllerState:
     return ControllerState(d0.copy())
 
 
-@dataclass(frozen=True, eq=False, slots=True)  # holds arrays: compared by identity
-class ControlOutput:
+class ControlOutput(msgspec.Struct, frozen=True, eq=False, gc=False):  # holds arrays: compared by identity
     """One control cycle: the net force τ_net (3,) (N, N, N·m), the errors e_p, e_ν, e (3,) of (13), the drag
     estimate d̂ (10,) *after* this cycle's update (the one the next cycle uses), and whether it adapted."""
 

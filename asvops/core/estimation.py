@@ -43,6 +43,7 @@ from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any, Protocol
 
+import msgspec
 import numpy as np
 from numba import njit
 
@@ -60,8 +61,7 @@ class UpdateResult(str, Enum):
     STALE = "stale"  # older than what the estimator already used; ignored
 
 
-@dataclass(frozen=True, eq=False, slots=True)  # holds arrays: compared by identity
-class StateEstimate:
+class StateEstimate(msgspec.Struct, frozen=True, eq=False, gc=False):  # holds arrays: compared by identity
     """The estimate at time ``t``: pose p = [x, y, ψ] (m, m, rad; ψ in (−π, π]), body velocity ν = [u, v, r],
     inertial rates ṗ = [ẋ, ẏ, ψ̇], the covariance of (x, y, ẋ, ẏ, ψ, r) (6, 6) or None, and the ages (s) of
     the last position and heading used."""
@@ -387,13 +387,12 @@ def _empty_filter() -> np.ndarray:
 _EMPTY_FILTER = _empty_filter()
 
 
-@dataclass(frozen=True, eq=False, slots=True)
-class KalmanState(ArrayState):
+class KalmanState(ArrayState, msgspec.Struct, frozen=True, eq=False, gc=False):
     """The filter's memory, one read-only float64 array ``a`` (its layout is in this module's ``_AX`` and so on):
     the translational blocks (x, ẋ) and (y, ẏ) valid at ``t_pos``, the heading block (ψ, r) valid at ``t_hdg``
     (None until initialised), and the gate counters. Two states are equal when their arrays are."""
 
-    a: np.ndarray = field(default_factory=lambda: _EMPTY_FILTER)  # shared: it is read-only
+    a: np.ndarray = msgspec.field(default_factory=lambda: _EMPTY_FILTER)  # shared: it is read-only
     _pos_counts = _POS_COUNTS
     _hdg_counts = _HDG_COUNTS
 

@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import msgspec
 import numpy as np
 from numba import njit
 
@@ -161,12 +162,11 @@ class ModelObserverParams:
         return ModelObserverState(_readonly(a))
 
 
-@dataclass(frozen=True, eq=False, slots=True)
-class ModelObserverState(ArrayState):
+class ModelObserverState(ArrayState, msgspec.Struct, frozen=True, eq=False, gc=False):
     """The observer's memory, one read-only float64 array ``a`` (this module's ``_Z``, ``_P`` and so on give
     its layout). Two states are equal when their arrays are."""
 
-    a: np.ndarray = field(default_factory=lambda: _EMPTY)  # shared: it is read-only
+    a: np.ndarray = msgspec.field(default_factory=lambda: _EMPTY)  # shared: it is read-only
     _pos_counts = _POS_COUNTS
     _hdg_counts = _HDG_COUNTS
 

@@ -39,6 +39,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
+import msgspec
 import numpy as np
 
 from asvops.core._checks import as_array
@@ -325,8 +326,7 @@ class Waypoint:
         object.__setattr__(self, "hold", hold)
 
 
-@dataclass(frozen=True, eq=False, slots=True)  # holds arrays: compared by identity
-class ReferenceSample:
+class ReferenceSample(msgspec.Struct, frozen=True, eq=False, gc=False):  # holds arrays: compared by identity
     """The reference at time t: p_d, ṗ_d, p̈_d (3,), inertial (m, m/s, m/s²; rad, rad/s, rad/s²)."""
 
     t: float

@@ -13,6 +13,7 @@ import threading
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
 
+import msgspec
 import numpy as np
 
 from asvops.core.allocation import Allocator
@@ -223,5 +224,5 @@ def replan(profile: Profile, params: StepParams, state: StepState, *, waypoints_
     params = replace(params, reference=reference, t_start=t_start, time_limit_s=time_limit_s,
                      allocator=make_allocator(profile, allocator_method, tau_max=tau_max))
     if tau_max is not None:
-        state = replace(state, tau=np.minimum(state.tau, tau_max))
+        state = msgspec.structs.replace(state, tau=np.minimum(state.tau, tau_max))
     return params, state

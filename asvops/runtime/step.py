@@ -20,6 +20,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from asvops.core.allocation import AllocationResult, Allocator
@@ -34,8 +35,12 @@ _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 
 
-@dataclass(frozen=True, slots=True)
-class Fix:
+# The records of a cycle, here and in core (an estimate, a reference sample, the control output, an allocation),
+# are frozen msgspec Structs rather than frozen dataclasses: a frozen dataclass sets each field through
+# object.__setattr__, so building the twelve fields of a StepOutput took 1.3 µs against 0.14 µs, and a cycle
+# builds about ten records. gc=False: they hold numbers, strings, arrays and each other, never a cycle, so the
+# collector has nothing to find in them.
+class Fix(msgspec.Struct, frozen=True, gc=False):
     """A position measurement as the step sees it: arrival time, NED metres in the mission frame, quality, and
     the receiver's own standard deviations north and east (m, from GST) where it sends them."""
 
@@ -49,16 +54,14 @@ class Fix:
     sigma_east: float | None = None
 
 
-@dataclass(frozen=True, slots=True)
-class HeadingFix:
+class HeadingFix(msgspec.Struct, frozen=True, gc=False):
     """A heading measurement: arrival time and ψ in radians in the mission frame."""
 
     t: float
     psi: float
 
 
-@dataclass(frozen=True, slots=True)
-class Inputs:
+class Inputs(msgspec.Struct, frozen=True, gc=False):
     """What arrived since the last tick, in arrival order within each kind."""
 
     fixes: tuple[Fix, ...] = _EMPTY
@@ -106,8 +109,7 @@ class StepParams:
     alarms: AlarmLimits = AlarmLimits()
 
 
-@dataclass(frozen=True, eq=False, slots=True)
-class StepState:
+class StepState(msgspec.Struct, frozen=True, eq=False, gc=False):
     """What the step remembers between ticks."""
 
     estimator: Any  # the estimator's own state (params.estimator.initial_state())
@@ -120,8 +122,7 @@ class StepState:
     alarms: AlarmState = NO_ALARMS
 
 
-@dataclass(frozen=True, eq=False, slots=True)
-class StepOutput:
+class StepOutput(msgspec.Struct, frozen=True, eq=False, gc=False):
     """One tick's results. ``tau`` is what goes to the thrusters (zeros whenever ``hold`` or ``abort``)."""
 
     t: float

@@ -224,3 +224,17 @@ def test_a_fix_is_weighted_by_the_receivers_sigma_else_by_the_profiles_times_hdo
     # the thrust the estimator is told is what the thrusters got, zeros while holding included
     assert [t for t, _ in spy.thrusts] == [f.t for f in fixes]
     assert np.array_equal(spy.thrusts[-1][1], out.tau)
+
+
+def test_every_record_of_a_cycle_is_frozen(setup):
+    profile, _, params = setup
+    state = initial_step_state(params, profile.drag)
+    for t in (100.0, 100.1, 100.2):
+        state, out = step(params, state, still(t), t)
+    records = [state, state.estimator, out, still(100.2), still(100.2).fixes[0], still(100.2).headings[0],
+               out.estimate, out.reference, out.control, out.allocation]
+    for record in records:
+        name = type(record).__struct_fields__[0]
+        with pytest.raises(AttributeError):
+            setattr(record, name, getattr(record, name))
+    assert out.allocation.tau.flags.writeable is False  # and the arrays it hands out cannot be written either
