@@ -427,8 +427,8 @@ class Reference:
 
     def sample(self, t: float) -> ReferenceSample:
         """p_d(t), ṗ_d(t), p̈_d(t) as a :class:`ReferenceSample`."""
-        rows = np.array(self.evaluate(t)).reshape(3, 3)  # p_d, ṗ_d, p̈_d: one allocation, its rows the three
-        return ReferenceSample(t, rows[0], rows[1], rows[2])
+        v = np.array(self.evaluate(t))  # p_d, ṗ_d, p̈_d: one allocation, three views of it
+        return ReferenceSample(t, v[0:3], v[3:6], v[6:9])
 
     def phase(self, t: float) -> Phase:
         """The mission phase at time ``t`` (leg k of n / holding at waypoint k / done)."""

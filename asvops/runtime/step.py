@@ -250,7 +250,7 @@ def step(params: StepParams, state: StepState, inputs: Inputs, t: float) -> tupl
     else:
         tau = allocation.tau
 
-    if _kind(hold) != _kind(state.hold):  # a new reason, not the same one with a larger age
+    if hold != state.hold and _kind(hold) != _kind(state.hold):  # a new reason, not the same with a larger age
         if hold is not None:
             events.append(("warning", f"thrust zeroed: {hold}"))
         elif state.hold is not None:
