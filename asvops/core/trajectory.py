@@ -41,6 +41,7 @@ from typing import Any, Sequence
 
 import msgspec
 import numpy as np
+from numba import njit
 
 from asvops.core._checks import as_array
 from asvops.core.model import wrap_angle
@@ -56,6 +57,9 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
 
+
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
 
 # --------------------------------------------------------------------------------------------------------------
 # Vessel limits
@@ -106,6 +110,8 @@ class VesselLimits:
             object.__setattr__(self, name, _readonly(value))
         object.__setattr__(self, "s", s)
         object.__setattr__(self, "tau_bar_net", radius)
+        # compile (or load from numba's cache) the planner's test now, not in the middle of a plan
+        _leg_margin(_ZERO3, _ZERO3, _ZERO3, 1.0, 2.0, 2, 1.0, 1.0, 0.0, 1.0, d_bar, unit, s * h, False)
 
     def margin(self, w: np.ndarray) -> np.ndarray:
         """For forces w (K, 3): max over facets of n·w − s·h(n) (N); ≤ 0 iff w ∈ s·A."""
@@ -211,23 +217,67 @@ def _force_parts(body: RigidBody, p: np.ndarray, pd: np.ndarray, pdd: np.ndarray
 
 def leg_margin(limits: VesselLimits, leg: Leg, n_grid: int = 400, worst_case_drag: bool = False) -> float:
     """The largest facet violation max(n·τ_ss − s h(n)) (N) of the steady-state force along ``leg`` on a grid
-    of ``n_grid`` times (both sides of the switch at t_s included); ≤ 0 means feasible."""
+    of ``n_grid`` times (both sides of the switch at t_s included); ≤ 0 means feasible. ``worst_case_drag``:
+    each drag coefficient at whichever of 0 and d̄ pushes the force furthest out along each facet's normal."""
     if leg.t_s == 0.0:
         return float(-np.min(limits.s * limits.support))
-    half = max(2, n_grid // 2)
-    t1 = np.linspace(0.0, leg.t_s, half)
-    t2 = np.linspace(leg.t_s, leg.duration, half)
-    rows = []
-    for t, late in ((t1, False), (t2, True)):
-        p, v, a = _leg_grid(leg, t, second_half=late)
-        w0, V = _force_parts(limits.body, p, v, a)
-        if worst_case_drag:
-            nV = np.einsum("pi,kij->kpj", limits.normals, V)  # (K, P, 10): n·V_j
-            rows.append(w0 @ limits.normals.T + np.maximum(nV, 0.0) @ limits.d_bar - limits.s * limits.support)
-        else:
-            w = w0 + V @ limits.d_bar
-            rows.append(w @ limits.normals.T - limits.s * limits.support)
-    return float(max(np.max(r) for r in rows))
+    b = limits.body
+    return _leg_margin(leg.start, leg.end, leg.a, leg.t_s, leg.duration, max(2, int(n_grid) // 2), float(b.m_u),
+                       float(b.m_v), float(b.m_rv), float(b.I_r), limits.d_bar, limits.normals,
+                       limits.s * limits.support, bool(worst_case_drag))
+
+
+@njit(cache=True)
+def _leg_margin(start, end, a, t_s, duration, half, m_u, m_v, m_rv, I_r, d, normals, s_support, worst
+                ):  # pragma: no cover - compiled
+    """:func:`leg_margin` compiled: the planner's bisection calls it some twenty times a leg. The grid is
+    numpy.linspace's, point for point (i·step + start, the last point the end); the leg is (28)-(29) as in
+    ``_leg_grid``, the force (27) as in ``_force_parts``, in the same order of operations."""
+    worst_margin = -math.inf
+    for late in (False, True):
+        t0, t1 = (t_s, duration) if late else (0.0, t_s)
+        step = (t1 - t0) / (half - 1)
+        for i in range(half):
+            t = t1 if i == half - 1 else i * step + t0
+            t = min(max(t, 0.0), duration)
+            tau = 2.0 * t_s - t if late else t
+            tau2 = tau * tau
+            # the force depends on the pose only through ψ_d
+            if late:  # (29): decelerating, τ = the time left
+                psi = end[2] - 0.5 * a[2] * tau2
+                xdd, ydd, psidd = -a[0], -a[1], -a[2]
+            else:  # (28): accelerating
+                psi = start[2] + 0.5 * a[2] * tau2
+                xdd, ydd, psidd = a[0], a[1], a[2]
+            xd, yd, r = a[0] * tau, a[1] * tau, a[2] * tau
+            c, s = math.cos(psi), math.sin(psi)
+            u = c * xd + s * yd
+            v = -s * xd + c * yd
+            du = c * xdd + s * ydd + r * v  # ν̇_d = Rᵀp̈_d − S(r)ν_d
+            dv = -s * xdd + c * ydd - r * u
+            dr = psidd
+            ca, cb = m_v * v + m_rv * r, m_u * u
+            w0 = (m_u * du - ca * r, m_v * dv + m_rv * dr + cb * r, m_rv * dv + I_r * dr + ca * u - cb * v)
+            au, av = abs(u), abs(v)
+            # the regressor V(ν_d) (9): its nonzero entries, row by row (coefficients 0, 5 | 1, 2, 6, 7 | 3, 4, 8, 9)
+            uu, vv, vr = au * u, av * v, av * r
+            # V(ν_d) d̄, each row summed in the order of its coefficients
+            w_0 = w0[0] + (u * d[0] + uu * d[5])
+            w_1 = w0[1] + (v * d[1] + r * d[2] + vv * d[6] + vr * d[7])
+            w_2 = w0[2] + (v * d[3] + r * d[4] + vv * d[8] + vr * d[9])
+            for q in range(normals.shape[0]):
+                n0, n1, n2 = normals[q, 0], normals[q, 1], normals[q, 2]
+                if worst:  # n·V_j is one product per coefficient: each sits in one row of V
+                    drag = (max(n0 * u, 0.0) * d[0] + max(n1 * v, 0.0) * d[1] + max(n1 * r, 0.0) * d[2]
+                            + max(n2 * v, 0.0) * d[3] + max(n2 * r, 0.0) * d[4] + max(n0 * uu, 0.0) * d[5]
+                            + max(n1 * vv, 0.0) * d[6] + max(n1 * vr, 0.0) * d[7] + max(n2 * vv, 0.0) * d[8]
+                            + max(n2 * vr, 0.0) * d[9])
+                    m = (w0[0] * n0 + w0[1] * n1 + w0[2] * n2 + drag) - s_support[q]
+                else:
+                    m = (w_0 * n0 + w_1 * n1 + w_2 * n2) - s_support[q]
+                if m > worst_margin:
+                    worst_margin = m
+    return worst_margin
 
 
 def paper_t_s(limits: VesselLimits, d_tran: float, d_psi: float) -> float:

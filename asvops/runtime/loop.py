@@ -51,7 +51,7 @@ from asvops.runtime import records
 from asvops.runtime.clock import PhaseAligner
 from asvops.runtime.lockstep import LockstepClock, share_one_cpu
 from asvops.runtime.config import (STATION_KEEPING_S, build_run, make_allocator, remaining_mission, replan,
-                                   station_keeping)
+                                   station_keeping, vessel_limits)
 from asvops.runtime.operator import MANUAL, STOP, Operator
 from asvops.runtime.intake import EpochCollector, LineWatch, ReceiverContext, heading_fix, position_fix
 from asvops.runtime.summary import tracking_errors
@@ -368,6 +368,7 @@ class MissionRun:
         notice.start()
         self._allocator = cfg.allocator() if cfg.allocator is not None else make_allocator(prof)
         self._allocator.solve(np.zeros(3))
+        vessel_limits(prof)  # and the planner's kernel, which the plan needs once the ports are open
         notice.cancel()
         if time.perf_counter() - t0 > 1.0:
             progress("allocator", f"compiled in {time.perf_counter() - t0:.0f} s; kept for the next runs", True)

@@ -165,6 +165,36 @@ def check_leg_allocatable(lim, leg, d, n=160):
     return worst
 
 
+def test_leg_margin_is_the_largest_facet_violation_on_the_grid_nominal_and_worst_case():
+    """The compiled margin against (27) written with the model's matrices on the same time grid, and its
+    worst case against every vertex of the drag box (the maximum of a linear function over a box is at one)."""
+    vertices = np.array(np.meshgrid(*[[0.0, 1.0]] * 10)).reshape(10, -1).T  # (1024, 10)
+    for k in range(12):
+        lim = (SIM, TANK, OPEN)[k % 3]
+        start, end = random_move(rng.uniform(0.5, 20.0))
+        leg = plan_leg(lim, start, end, "paper")
+        leg = Leg(**{**leg.__dict__, "t_s": leg.t_s * rng.uniform(0.6, 1.5)})
+        leg = Leg(**{**leg.__dict__, "duration": 2 * leg.t_s, "a": (leg.end - leg.start) / leg.t_s**2})
+        n_grid = int(rng.integers(4, 41))
+        half = n_grid // 2
+        nominal, worst = -np.inf, -np.inf
+        for grid, late in ((np.linspace(0.0, leg.t_s, half), False), (np.linspace(leg.t_s, leg.duration, half), True)):
+            for t in grid:
+                tau = 2 * leg.t_s - t if late else t
+                sign = -1.0 if late else 1.0
+                p = leg.end - 0.5 * leg.a * tau**2 if late else leg.start + 0.5 * leg.a * tau**2
+                w0 = tau_ss_direct(lim.body, np.zeros(10), p, leg.a * tau, sign * leg.a)
+                # V(ν_d), column by column: (27) with one unit drag coefficient, less the drag-free part
+                V = np.column_stack([tau_ss_direct(lim.body, e, p, leg.a * tau, sign * leg.a) - w0 for e in np.eye(10)])
+                ws = w0 + (vertices * lim.d_bar) @ V.T  # (1024, 3): the force at every corner of the box
+                nominal = max(nominal, float(np.max(lim.margin(w0 + V @ lim.d_bar))))
+                worst = max(worst, float(np.max(ws @ lim.normals.T - lim.s * lim.support)))
+        scale = max(1.0, abs(nominal), abs(worst))
+        assert leg_margin(lim, leg, n_grid) == pytest.approx(nominal, abs=1e-9 * scale)
+        assert leg_margin(lim, leg, n_grid, worst_case_drag=True) == pytest.approx(worst, abs=1e-9 * scale)
+        assert worst >= nominal - 1e-9 * scale
+
+
 def test_simulation_move_both_methods_feasible_and_slower_than_printed():
     paper = plan_leg(SIM, SIM_START, SIM_END, "paper")
     feas = plan_leg(SIM, SIM_START, SIM_END, "feasible")
