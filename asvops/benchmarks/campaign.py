@@ -6,7 +6,8 @@ The campaign is the issue's: Mill Creek at 10 Hz with 1 Hz GPS fixes and noise, 
 truth's drag ±30 %. Both pools run the same runs (0 … n − 1) through :class:`~asvops.campaign.executor.PoolExecutor`,
 so both pay the same per-task overhead. A pool's rate is taken once every worker is warm (has finished a run:
 spawned, imported, numba's kernels loaded): (n − w) runs over the time from the w-th finished run to the last.
-The 1000-run figure adds the two-worker pool's start (until every worker is warm) to 1000 runs at its rate.
+The pools take turns, twice each, and the best rate of each counts. The 1000-run figure adds the two-worker
+pool's start (until every worker is warm) to 1000 runs at its rate.
 """
 
 from __future__ import annotations
@@ -48,13 +49,18 @@ def time_pool(campaign: Campaign, runs: int, workers: int) -> dict:
             "simulated_s": simulated}
 
 
-def benchmark_campaign(runs: int = 24) -> dict:
-    """One worker and two on the same ``runs`` runs (at least 4): rows per pool, the ratio of their rates and
-    the 1000-run extrapolation."""
+def benchmark_campaign(runs: int = 24, passes: int = 2) -> dict:
+    """One worker and two on the same ``runs`` runs (at least 4), alternately, ``passes`` times each: rows per
+    pool and pass, the ratio of the pools' best rates and the 1000-run extrapolation from the two-worker pool's
+    best pass. A pass takes a second or two, in which a shared machine's other tenants can take a core away
+    from either pool: the best of each, as timeit takes the best of its repeats, is the pools' own speed."""
     runs = max(4, runs)
     campaign = bench_campaign()
-    one = time_pool(campaign, runs, 1)
-    two = time_pool(campaign, runs, 2)
-    return {"rows": [one, two], "ratio": two["runs_per_s"] / one["runs_per_s"],
+    rows = []
+    for _ in range(max(1, passes)):
+        rows += [time_pool(campaign, runs, 1), time_pool(campaign, runs, 2)]
+    one = max((r for r in rows if r["workers"] == 1), key=lambda r: r["runs_per_s"])
+    two = max((r for r in rows if r["workers"] == 2), key=lambda r: r["runs_per_s"])
+    return {"rows": rows, "ratio": two["runs_per_s"] / one["runs_per_s"],
             "extrapolated_1000_s": two["warm_s"] + 1000.0 / two["runs_per_s"],
             "seconds_per_run": 1.0 / one["runs_per_s"]}

@@ -578,7 +578,8 @@ def campaign_section(opts: BenchOptions) -> SectionResult:
     result.checks = [_check("two workers ÷ one, runs / s", r["ratio"], 1.8, at_most=False),
                      _check("1000 Mill Creek runs on two workers, s (extrapolated)", r["extrapolated_1000_s"], 300.0)]
     result.notes.append(f"one run takes {r['seconds_per_run']:.2f} s on one worker; rates once every worker is warm "
-                        f"(spawned, imported, kernels loaded); load average {load:.1f} when the section began.")
+                        f"(spawned, imported, kernels loaded); the pools took turns, {len(r['rows']) // 2} passes "
+                        f"each, and each pool's best pass counts; load average {load:.1f} when the section began.")
     return result
 
 

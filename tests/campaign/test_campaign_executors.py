@@ -131,9 +131,11 @@ def test_bench_campaign_section_times_one_and_two_workers_on_the_same_runs():
     result = run_cli("bench", "--json", "--section", "campaign", "--samples", "80")  # 4 Mill Creek runs each
     assert result.exit_code == 0, result.stderr
     (section,) = json.loads(result.stdout)["sections"]
-    one, two = section["rows"]
-    assert (one["workers"], two["workers"]) == (1, 2) and one["runs"] == two["runs"] == 4
-    assert 0 < one["warm_s"] < one["wall_s"] and 0 < two["warm_s"] < two["wall_s"]
+    rows = section["rows"]
+    assert [r["workers"] for r in rows] == [1, 2, 1, 2] and all(r["runs"] == 4 for r in rows)  # taking turns
+    assert all(0 < r["warm_s"] < r["wall_s"] for r in rows)
+    one = max(rows[0::2], key=lambda r: r["runs_per_s"])  # each pool's best pass counts
+    two = max(rows[1::2], key=lambda r: r["runs_per_s"])
     checks = {c["name"]: c for c in section["checks"]}
     ratio = checks["two workers ÷ one, runs / s"]
     assert ratio["limit"] == 1.8 and ratio["value"] == pytest.approx(two["runs_per_s"] / one["runs_per_s"])
