@@ -10,6 +10,7 @@ import math
 import tomllib
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -181,7 +182,7 @@ def test_the_rerun_stops_where_the_loop_stopped(recording, setup):
     ticks = list(R.read_ticks(recording))
     # more ticks after the recorded end (empty inputs, later times): the mission is done, so is the rerun
     last = ticks[-1]
-    extra = [dataclasses.replace(last, t=last.t + 0.1 * (i + 1), log_ns=last.log_ns + (i + 1) * 10**8,
+    extra = [msgspec.structs.replace(last, t=last.t + 0.1 * (i + 1), log_ns=last.log_ns + (i + 1) * 10**8,
                                  inputs=Inputs(), plans=()) for i in range(20)]
     out = list(R.rerun(setup, ticks + extra, batch=16))
     assert len(out) == len(ticks) and out[-1].out.phase.kind == "done"

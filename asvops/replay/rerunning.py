@@ -9,6 +9,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from itertools import islice
 
+import msgspec
 import numpy as np
 
 from asvops.errors import InputError
@@ -24,8 +25,7 @@ NOT_SIMULATED = ("The rerun feeds the recorded measurements to the estimator, so
 
 # ------------------------------------------------------------------------------------------------------- rerun
 
-@dataclass(frozen=True, slots=True, eq=False)
-class RerunTick:
+class RerunTick(msgspec.Struct, frozen=True, eq=False, gc=False):  # one per tick: quick to build (asvops.runtime.step)
     """One tick of a rerun: what was recorded, the step's new output, the thrust sent (zeros on abort) and the
     command integers, and how long the step took (s)."""
 

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator, Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import msgspec
@@ -56,8 +55,7 @@ _TICK_TYPES = {T.STATE_ESTIMATE: _Estimate, T.CONTROL_REFERENCE: _Reference, T.C
 
 # ------------------------------------------------------------------------------------------------------ reading
 
-@dataclass(frozen=True, slots=True, eq=False)
-class RecordedTick:
+class RecordedTick(msgspec.Struct, frozen=True, eq=False, gc=False):  # one per tick: quick to build (asvops.runtime.step)
     """One control cycle as recorded. Lists are as the JSON had them (a list with a non-finite number is not
     recorded; older recordings hold None for it); any output may be None when the loop did not record it (no
     estimate yet, or the file ends inside the tick).
