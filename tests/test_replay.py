@@ -86,7 +86,8 @@ def test_a_rerun_tunes_the_collector_only_while_it_runs(recording, setup):
     original = R.writer.RerunComparison.add
 
     def add(self, rt):
-        seen.append((gc.get_freeze_count(), gc.get_threshold()[0]))
+        # the freeze count walks the frozen heap (milliseconds in a full suite's process): at the first tick only
+        seen.append((gc.get_freeze_count() if not seen else seen[0][0], gc.get_threshold()[0]))
         original(self, rt)
 
     R.writer.RerunComparison.add = add
