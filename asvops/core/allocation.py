@@ -73,7 +73,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 
 import msgspec
 import numpy as np
