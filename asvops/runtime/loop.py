@@ -613,6 +613,9 @@ class MissionRun:
             for a in self._preflight_arrivals:
                 aligner.observe(a)
             anchor += aligner.shift(anchor) or 0.0
+        # what only the recording needs waits until the thrusters have their command (_record_inputs)
+        epochs_done: list = []
+        heading_items: list = []
         while True:
             scheduled = anchor + k * period
             if self._wait_for_tick(scheduled, aligner.early if aligner is not None else 0.0):
@@ -626,8 +629,7 @@ class MissionRun:
                 msg = item.message
                 if not isinstance(msg, NmeaFix):
                     continue
-                for done in self._epochs.offer(msg, item.time, self._measured(item, self.gps)):
-                    self._record_fix(tick, *done)
+                epochs_done += self._epochs.offer(msg, item.time, self._measured(item, self.gps))
                 if msg.repeat:
                     receiver.observe(msg, item.time)
                 else:  # what the epoch's first sentence lacks (satellites, HDOP, GST) from the receiver's latest
@@ -644,14 +646,7 @@ class MissionRun:
                     h = heading_fix(frame, msg, item.time)
                     headings.append(h)
                     last_psi = h.psi
-                    self._write(records.HEADING, tick, records.heading(item.time, msg.degrees, msg.reference, h.psi,
-                                                                       msg.mode), self._measured(item, self.compass))
-            for watch, device in ((gps_watch, self.gps), (compass_watch, self.compass)):
-                change = watch.update(tick, device.counts)
-                if change is not None:
-                    self._event(*change, tick)
-                    if change[0] == "warning" and f"{watch.device} input damaged" not in faults:
-                        faults.append(f"{watch.device} input damaged")
+                    heading_items.append((item, h))
             if awaiting is not None:  # the last fix's commands have reached the controllers by now
                 reached = self.motors.last_change()
                 if reached is not None and cfg.lockstep is None:  # the drivers' monotonic clock → the loop's
@@ -740,6 +735,14 @@ class MissionRun:
             if fixes and epoch is not None and (last_commands is None or not np.array_equal(commands, last_commands)):
                 awaiting = (epoch, tick)
             last_commands = commands
+            self._record_inputs(tick, epochs_done, heading_items)
+            epochs_done, heading_items = [], []
+            for watch, device in ((gps_watch, self.gps), (compass_watch, self.compass)):
+                change = watch.update(tick, device.counts)
+                if change is not None:
+                    self._event(*change, tick)
+                    if change[0] == "warning" and f"{watch.device} input damaged" not in faults:
+                        faults.append(f"{watch.device} input damaged")
             self._record_tick(k, tick, wall_start, inputs, out, tau, commands, step_s, jitter, overrun_streak > 0,
                               step_cpu_s)
             for level, text in out.events:
@@ -796,6 +799,8 @@ class MissionRun:
                 self._event("info", f"station kept at the last waypoint for {tick - holding_at_end:.1f} s, "
                             f"then {reason}", tick)
                 exit_code, reason = EXIT_COMPLETED, "mission complete"
+        if epochs_done or heading_items:  # a cycle that ended before its command
+            self._record_inputs(tick, epochs_done, heading_items)
         for done in self._epochs.flush():  # the last receiver epoch, as far as it came
             self._record_fix(self.clock.now(), *done)
         self._stop_everything()
@@ -870,6 +875,17 @@ class MissionRun:
     def _on_gps(self, item) -> None:
         if isinstance(item, Received) and isinstance(item.message, NmeaFix) and not item.message.repeat:
             self._wake.set()
+
+    def _record_inputs(self, tick: float, epochs: list, heading_items: list) -> None:
+        """A cycle's receiver epochs and compass headings, recorded at ``tick`` once its command is out. A
+        fix → command path that also built these records would be that much slower: after the loop has slept,
+        the caches are cold and each record costs tens of µs."""
+        for done in epochs:
+            self._record_fix(tick, *done)
+        for item, h in heading_items:
+            msg = item.message
+            self._write(records.HEADING, tick, records.heading(item.time, msg.degrees, msg.reference, h.psi, msg.mode),
+                        self._measured(item, self.compass))
 
     def _record_fix(self, t: float, fix: NmeaFix, arrival: float, measured: float) -> None:
         """A receiver epoch, merged from all its sentences, recorded at ``t`` (it was measured at ``measured``)."""
