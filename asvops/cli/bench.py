@@ -511,7 +511,9 @@ def idle_allocation_us(period_s: float, count: int) -> float:
 def latency_section(opts: BenchOptions) -> SectionResult:
     """GPS sentence → motor command over real ptys, at 10 and 50 Hz (the run mission loop with its recorder,
     the mock vessel in its own process)."""
-    seconds = min(60.0, max(2.0, opts.samples / 50))
+    # the issue's 60 s at the default --samples: a p99 needs hundreds of timed fixes, and a 10 Hz run times
+    # about a third of its fixes (the others change no command)
+    seconds = min(60.0, max(2.0, opts.samples * 0.12))
     result = SectionResult(columns=[("rate_hz", "loop Hz"), ("cycles", "cycles"), ("missed", "missed"),
                                     ("samples", "fixes timed"), ("median_ms", "median ms"), ("p99_ms", "p99 ms"),
                                     ("max_ms", "max ms"), ("in_p99_ms", "p99 in"), ("wait_p99_ms", "p99 wait"),
@@ -530,7 +532,7 @@ def latency_section(opts: BenchOptions) -> SectionResult:
     # period (a solve held up by another thread, the 1.7 ms of issue 15, would be far beyond it)
     result.checks += [_check(f"in-loop allocation median at {r['rate_hz']:g} Hz ÷ the same solve after a period "
                              "idle", r["alloc_median_us"] / r["idle_alloc_us"], 2.0) for r in result.rows]
-    result.notes.append(f"{seconds:g} s of real time per rate (--samples / 50); usna-tank on AX3500s, GPS 10 Hz. "
+    result.notes.append(f"{seconds:g} s of real time per rate (--samples × 0.12, at most 60); usna-tank on AX3500s, GPS 10 Hz. "
                         "A fix is timed when it changed a command. p99 of the parts: in = mock → reader thread, wait = in the queue "
                         "until the tick, out = tick start → the command bytes at the mock.")
     result.notes.append("alloc µs: the median solve time of the allocation in the loop, the dashboard's figure (its "

@@ -114,7 +114,7 @@ def test_bench_recorder_section_compares_with_and_without_recording():
 
 
 def test_bench_latency_section_times_fixes_through_the_mock():
-    result = run_cli("bench", "--json", "--section", "latency", "--samples", "100", "--repeats", "1")
+    result = run_cli("bench", "--json", "--section", "latency", "--samples", "20", "--repeats", "1")
     assert result.exit_code == 0, result.output
     (section,) = json.loads(result.stdout)["sections"]
     assert [r["rate_hz"] for r in section["rows"]] == [10.0, 50.0]
