@@ -171,25 +171,26 @@ def _wanted_messages(buf: bytes, wanted: set[int], lo: int, hi: int) -> list[tup
     """``(channel id, log time, data)`` of the messages in ``buf`` (records packed as :func:`_records` reads
     them) on the channels ``wanted``, logged in ``[lo, hi)``; the others are skipped by their header alone (a
     recording is mostly raw bytes that a reader of the loop's topics never needs). _Damage as _records.
-    (:func:`_record_spans` written out in the loop: this runs once per record of every block read.)"""
-    out = []
-    head, ids, size = _RECORD_HEAD.unpack_from, _MESSAGE_IDS.unpack_from, _MESSAGE_HEAD.size
-    pos, n = 0, len(buf)
-    while pos < n:
-        if n - pos < 9:
-            raise _Damage(f"record header cut short at byte {pos}")
-        opcode, length = head(buf, pos)
-        end = pos + 9 + length
-        if end > n:
-            raise _Damage(f"{_opname(opcode)} record at byte {pos} runs past the end")
-        if opcode == _MESSAGE_OPCODE:
-            if length < size:
-                raise _Damage(f"message record of {length} bytes is too short")
-            cid, t = ids(buf, pos + 9)
-            if cid in wanted and lo <= t < hi:
-                out.append((cid, t, buf[pos + 9 + size:end]))
-        pos = end
+    The walk is compiled (asvops.recording._walk): this runs over every record of every block read."""
+    from asvops.recording import _walk
+
+    key = frozenset(wanted)
+    mask = _MASKS.get(key)
+    if mask is None:
+        mask = _MASKS[key] = _walk.wanted_mask(wanted)
+        if len(_MASKS) > 8:
+            del _MASKS[next(iter(_MASKS))]
+    out, stop, pos = _walk.messages(buf, mask, lo, hi)
+    if stop == _walk.CUT_SHORT:
+        raise _Damage(f"record header cut short at byte {pos}")
+    if stop == _walk.PAST_END:
+        raise _Damage(f"{_opname(buf[pos])} record at byte {pos} runs past the end")
+    if stop == _walk.TOO_SHORT:
+        raise _Damage(f"message record of {_RECORD_HEAD.unpack_from(buf, pos)[1]} bytes is too short")
     return out
+
+
+_MASKS: dict[frozenset, object] = {}  # the walk's channel masks of the latest few reads
 
 
 def _chunk_data(body: bytes) -> tuple[Chunk, bytes]:
