@@ -79,3 +79,54 @@ def messages(buf: bytes, mask: np.ndarray, lo: int, hi: int) -> tuple[list[tuple
                        np.uint64(min(hi - 1, 2**64 - 1)), cids, times, starts, ends)
     return ([(c, t, buf[s:e]) for c, t, s, e in zip(cids[:k].tolist(), times[:k].tolist(), starts[:k].tolist(),
                                                     ends[:k].tolist())], stop, at)
+
+
+@numba.njit(cache=True, nogil=True)
+def index(buf: np.ndarray, cids: np.ndarray, times: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+          recs: np.ndarray, others: np.ndarray) -> tuple[int, int, int, int, int]:
+    """Every record of ``buf`` (uint8), for indexing a chunk: each message's channel id, log time, data's start
+    and end, and record number in the first five arrays (each at least ``len(buf) // 31 + 1`` long); each
+    other record's opcode, body start, body end and record number as a row of ``others`` (at least
+    ``len(buf) // 9 + 1`` rows of 4). Returns (messages, others, stop, offset, record number) with ``stop`` as
+    :func:`walk`'s, at the record ``offset`` (its number the last figure)."""
+    n = buf.shape[0]
+    pos = 0
+    k = 0
+    m = 0
+    rec = 0
+    while pos < n:
+        if n - pos < 9:
+            return k, m, CUT_SHORT, pos, rec
+        length = _u64(buf, pos + 1)
+        if length > np.uint64(n - pos - 9):
+            return k, m, PAST_END, pos, rec
+        end = pos + 9 + np.int64(length)
+        if buf[pos] == MESSAGE:
+            if length < np.uint64(MESSAGE_HEAD):
+                return k, m, TOO_SHORT, pos, rec
+            cids[k] = np.int64(buf[pos + 9]) | (np.int64(buf[pos + 10]) << 8)
+            times[k] = _u64(buf, pos + 15)
+            starts[k] = pos + 9 + MESSAGE_HEAD
+            ends[k] = end
+            recs[k] = rec
+            k += 1
+        else:
+            others[m, 0] = buf[pos]
+            others[m, 1] = pos + 9
+            others[m, 2] = end
+            others[m, 3] = rec
+            m += 1
+        rec += 1
+        pos = end
+    return k, m, OK, 0, rec
+
+
+def records(buf: bytes):
+    """:func:`index` of ``buf``: (cids, times, starts, ends, record numbers) of its messages, the rows of
+    its other records, and (stop, offset, record number)."""
+    size = len(buf) // 31 + 1
+    cids, starts, ends, recs = (np.empty(size, np.int64) for _ in range(4))
+    times = np.empty(size, np.uint64)
+    others = np.empty((len(buf) // 9 + 1, 4), np.int64)
+    k, m, stop, at, rec = index(np.frombuffer(buf, dtype=np.uint8), cids, times, starts, ends, recs, others)
+    return (cids[:k], times[:k], starts[:k], ends[:k], recs[:k]), others[:m], (stop, at, rec)

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
@@ -423,57 +424,65 @@ class Recording:
             self._summary_raw = (t, data)
 
     def _chunk(self, pos: int, body: bytes) -> None:
-        """Index one chunk: check all of it before keeping anything (the fast path of the first pass)."""
+        """Index one chunk: check all of it before keeping anything (the fast path of the first pass). The
+        records are walked by a compiled kernel (asvops.recording._walk); the first damage in the chunk's
+        order is the one reported, as a walk record by record would find it."""
+        from asvops.recording import _walk
+
         _, data = _chunk_data(body)
+        (cids, times, starts, ends, recs), others, (stop, at, stop_rec) = _walk.records(data)
+        first: tuple[int, str] | None = None  # (record number, what): the first damage
+        if stop == _walk.CUT_SHORT:
+            first = (stop_rec, f"record header cut short at byte {at} of the chunk")
+        elif stop == _walk.PAST_END:
+            first = (stop_rec, f"{_opname(data[at])} record at byte {at} of the chunk runs past its end")
+        elif stop == _walk.TOO_SHORT:
+            first = (stop_rec, f"message record of {_RECORD_HEAD.unpack_from(data, at)[1]} bytes is too short")
         schemas = dict(self._schemas)
         channels = dict(self._channels)
-        summary_ids = {cid for cid, ch in channels.items() if ch.topic == T.RUN_SUMMARY}
-        counts: dict[int, int] = {}
-        t_min, t_max = 2**64, -1
-        last_summary = self._summary_raw
-        head, mhead, size = _RECORD_HEAD.unpack_from, _MESSAGE_IDS.unpack_from, _MESSAGE_HEAD.size
-        message = _MESSAGE_OPCODE  # a plain int: comparing with the enum member costs 8× as much, per record
-        at, n = 0, len(data)
-        while at < n:
-            if n - at < 9:
-                raise _Damage(f"record header cut short at byte {at} of the chunk")
-            opcode, length = head(data, at)
-            start, at = at + 9, at + 9 + length
-            if at > n:
-                raise _Damage(f"{_opname(opcode)} record at byte {start - 9} of the chunk runs past its end")
-            if opcode == message:
-                if length < size:
-                    raise _Damage(f"message record of {length} bytes is too short")
-                cid, t = mhead(data, start)
-                c = counts.get(cid)
-                if c is None:
-                    if cid not in channels:
-                        raise _Damage(f"message on undefined channel {cid}")
-                    c = 0
-                counts[cid] = c + 1
-                if t < t_min:
-                    t_min = t
-                if t > t_max:
-                    t_max = t
-                if cid in summary_ids and (last_summary is None or t >= last_summary[0]):
-                    last_summary = (t, data[start + size:at])
-            elif opcode == Opcode.SCHEMA:
-                _define(schemas, None, _parse(Schema, data[start:at]))
-            elif opcode == Opcode.CHANNEL:
-                ch = _parse(Channel, data[start:at])
-                _define(channels, schemas, ch)
-                if ch.topic == T.RUN_SUMMARY:
-                    summary_ids.add(ch.id)
+        defined_at: dict[int, int] = {}  # a channel first defined in this chunk → its record number
+        for opcode, start, end, rec in others.tolist():
+            try:
+                if opcode == Opcode.SCHEMA:
+                    _define(schemas, None, _parse(Schema, data[start:end]))
+                elif opcode == Opcode.CHANNEL:
+                    ch = _parse(Channel, data[start:end])
+                    _define(channels, schemas, ch)
+                    if ch.id not in self._channels:
+                        defined_at.setdefault(ch.id, rec)
+            except _Damage as exc:
+                if first is None or rec < first[0]:
+                    first = (rec, str(exc))
+                break
+        if len(cids):
+            ids, at_first = np.unique(cids, return_index=True)
+            for cid, i in zip(ids.tolist(), at_first.tolist()):
+                rec = int(recs[i])
+                if cid not in self._channels and not defined_at.get(cid, rec) < rec:
+                    if first is None or rec < first[0]:
+                        first = (rec, f"message on undefined channel {cid}")
+        if first is not None:
+            raise _Damage(first[1])
         self._schemas, self._channels = schemas, channels
-        self._summary_raw = last_summary
-        if counts:
-            total = sum(counts.values())
-            self._blocks.append(_Block(pos, 9 + len(body), True, t_min, t_max, total, set(counts)))
-            for cid, c in counts.items():
-                self._counts[cid] = self._counts.get(cid, 0) + c
-            self.message_count += total
-            self.start_ns = t_min if self.start_ns is None else min(self.start_ns, t_min)
-            self.end_ns = t_max if self.end_ns is None else max(self.end_ns, t_max)
+        if not len(cids):
+            return
+        ids, counts = np.unique(cids, return_counts=True)
+        t_min, t_max = int(times.min()), int(times.max())
+        summary_ids = [cid for cid, ch in channels.items() if ch.topic == T.RUN_SUMMARY]
+        on_summary = np.flatnonzero(np.isin(cids, summary_ids)) if summary_ids else ()
+        if len(on_summary):  # the latest (the last of the latest, on a tie) replaces an earlier one
+            ts = times[on_summary]
+            latest = int(ts.max())
+            j = int(on_summary[np.flatnonzero(ts == latest)[-1]])
+            if self._summary_raw is None or latest >= self._summary_raw[0]:
+                self._summary_raw = (latest, data[int(starts[j]):int(ends[j])])
+        total = int(counts.sum())
+        self._blocks.append(_Block(pos, 9 + len(body), True, t_min, t_max, total, set(ids.tolist())))
+        for cid, c in zip(ids.tolist(), counts.tolist()):
+            self._counts[cid] = self._counts.get(cid, 0) + c
+        self.message_count += total
+        self.start_ns = t_min if self.start_ns is None else min(self.start_ns, t_min)
+        self.end_ns = t_max if self.end_ns is None else max(self.end_ns, t_max)
 
     def _scan(self, f: Any, size: int) -> str | None:
         """Read every record; return why reading stopped early, or None at a proper end."""
