@@ -54,6 +54,9 @@ log = logging.getLogger(__name__)
 
 MAGIC = b"\x89MCAP0\r\n"
 _MAX_CHUNK_BYTES = 256 * 2**20  # an uncompressed chunk larger than this is taken for damage
+# a recording this large (about 50 minutes of a 10 Hz run) is walked by the compiled kernels: they save about half
+# a second an hour in each pass, and starting numba's JIT in a process that has not (a plain `replay log`) costs 0.3 s
+COMPILED_FROM = 32 * 2**20
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
 _MESSAGE_IDS = struct.Struct("<H4xQ")  # channel id and log time of a message record
 _RECORD_HEAD = struct.Struct("<BQ")
@@ -168,11 +171,38 @@ _MESSAGE_OPCODE = int(Opcode.MESSAGE)
 _UNDECODABLE = object()
 
 
-def _wanted_messages(buf: bytes, wanted: set[int], lo: int, hi: int) -> list[tuple[int, int, bytes]]:
+def _wanted_messages(buf: bytes, wanted: set[int], lo: int, hi: int,
+                     compiled: bool = False) -> list[tuple[int, int, bytes]]:
     """``(channel id, log time, data)`` of the messages in ``buf`` (records packed as :func:`_records` reads
     them) on the channels ``wanted``, logged in ``[lo, hi)``; the others are skipped by their header alone (a
     recording is mostly raw bytes that a reader of the loop's topics never needs). _Damage as _records.
-    The walk is compiled (asvops.recording._walk): this runs over every record of every block read."""
+    (:func:`_record_spans` written out in the loop: this runs once per record of every block read; ``compiled``:
+    by the compiled walk, for a recording large enough to pay for starting numba's JIT, :data:`COMPILED_FROM`.)"""
+    if compiled:
+        return _wanted_messages_compiled(buf, wanted, lo, hi)
+    out = []
+    head, ids, size = _RECORD_HEAD.unpack_from, _MESSAGE_IDS.unpack_from, _MESSAGE_HEAD.size
+    pos, n = 0, len(buf)
+    while pos < n:
+        if n - pos < 9:
+            raise _Damage(f"record header cut short at byte {pos}")
+        opcode, length = head(buf, pos)
+        end = pos + 9 + length
+        if end > n:
+            raise _Damage(f"{_opname(opcode)} record at byte {pos} runs past the end")
+        if opcode == _MESSAGE_OPCODE:
+            if length < size:
+                raise _Damage(f"message record of {length} bytes is too short")
+            cid, t = ids(buf, pos + 9)
+            if cid in wanted and lo <= t < hi:
+                out.append((cid, t, buf[pos + 9 + size:end]))
+        pos = end
+    return out
+
+
+
+def _wanted_messages_compiled(buf: bytes, wanted: set[int], lo: int, hi: int) -> list[tuple[int, int, bytes]]:
+    """:func:`_wanted_messages` by the compiled walk (asvops.recording._walk)."""
     from asvops.recording import _walk
 
     key = frozenset(wanted)
@@ -304,6 +334,7 @@ class Recording:
         self.salvage_note = ""
         self.bytes_read = 0
         self.file_size = 0
+        self._compiled = False  # the compiled walk (COMPILED_FROM)
         self.decode_errors = 0
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
@@ -346,7 +377,7 @@ class Recording:
         buf = f.read(block.length)
         if len(buf) != block.length:
             raise _Damage("the file is shorter than when it was opened")
-        return _wanted_messages(_chunk_data(buf[9:])[1] if block.chunk else buf, wanted, lo, hi)
+        return _wanted_messages(_chunk_data(buf[9:])[1] if block.chunk else buf, wanted, lo, hi, self._compiled)
 
     def _merge(self, blocks: list[_Block], wanted: set[int], lo: int, hi: int,
                decoders: dict[int, "_StructDecoder"]) -> Iterator[tuple[str, int, Any]]:
@@ -424,9 +455,64 @@ class Recording:
             self._summary_raw = (t, data)
 
     def _chunk(self, pos: int, body: bytes) -> None:
-        """Index one chunk: check all of it before keeping anything (the fast path of the first pass). The
-        records are walked by a compiled kernel (asvops.recording._walk); the first damage in the chunk's
-        order is the one reported, as a walk record by record would find it."""
+        """Index one chunk: check all of it before keeping anything (the fast path of the first pass)."""
+        if self._compiled:
+            return self._chunk_compiled(pos, body)
+        _, data = _chunk_data(body)
+        schemas = dict(self._schemas)
+        channels = dict(self._channels)
+        summary_ids = {cid for cid, ch in channels.items() if ch.topic == T.RUN_SUMMARY}
+        counts: dict[int, int] = {}
+        t_min, t_max = 2**64, -1
+        last_summary = self._summary_raw
+        head, mhead, size = _RECORD_HEAD.unpack_from, _MESSAGE_IDS.unpack_from, _MESSAGE_HEAD.size
+        message = _MESSAGE_OPCODE  # a plain int: comparing with the enum member costs 8× as much, per record
+        at, n = 0, len(data)
+        while at < n:
+            if n - at < 9:
+                raise _Damage(f"record header cut short at byte {at} of the chunk")
+            opcode, length = head(data, at)
+            start, at = at + 9, at + 9 + length
+            if at > n:
+                raise _Damage(f"{_opname(opcode)} record at byte {start - 9} of the chunk runs past its end")
+            if opcode == message:
+                if length < size:
+                    raise _Damage(f"message record of {length} bytes is too short")
+                cid, t = mhead(data, start)
+                c = counts.get(cid)
+                if c is None:
+                    if cid not in channels:
+                        raise _Damage(f"message on undefined channel {cid}")
+                    c = 0
+                counts[cid] = c + 1
+                if t < t_min:
+                    t_min = t
+                if t > t_max:
+                    t_max = t
+                if cid in summary_ids and (last_summary is None or t >= last_summary[0]):
+                    last_summary = (t, data[start + size:at])
+            elif opcode == Opcode.SCHEMA:
+                _define(schemas, None, _parse(Schema, data[start:at]))
+            elif opcode == Opcode.CHANNEL:
+                ch = _parse(Channel, data[start:at])
+                _define(channels, schemas, ch)
+                if ch.topic == T.RUN_SUMMARY:
+                    summary_ids.add(ch.id)
+        self._schemas, self._channels = schemas, channels
+        self._summary_raw = last_summary
+        if counts:
+            total = sum(counts.values())
+            self._blocks.append(_Block(pos, 9 + len(body), True, t_min, t_max, total, set(counts)))
+            for cid, c in counts.items():
+                self._counts[cid] = self._counts.get(cid, 0) + c
+            self.message_count += total
+            self.start_ns = t_min if self.start_ns is None else min(self.start_ns, t_min)
+            self.end_ns = t_max if self.end_ns is None else max(self.end_ns, t_max)
+
+
+    def _chunk_compiled(self, pos: int, body: bytes) -> None:
+        """:meth:`_chunk` by the compiled walk (asvops.recording._walk): the first damage in the chunk's order is
+        the one reported, as the walk record by record finds it."""
         from asvops.recording import _walk
 
         _, data = _chunk_data(body)
@@ -645,6 +731,7 @@ def open_recording(path: str | os.PathLike) -> Recording:
         with f:
             size = os.fstat(f.fileno()).st_size
             rec.file_size = size
+            rec._compiled = size >= COMPILED_FROM
             if size == 0:
                 raise RecordingError(f"{p}: is empty (0 bytes); the recorder wrote nothing")
             magic = f.read(len(MAGIC))

@@ -384,3 +384,29 @@ def test_typed_topics_read_into_their_struct_and_a_message_that_is_not_one_is_sk
     assert [m.t for _, m in poses] == [0.0, 0.1, 0.3, 0.4] and all(m.p == [1.0, 2.0, 3.0] for _, m in poses)
     assert [m["message"] for topic, _, m in read if topic == T.EVENTS] == ["hello"]  # not typed: a dict
     assert r.decode_errors == 1 and "valid JSON, but not a _Pose" in caplog.text
+
+
+def _everything_read(path, compiled: bool, monkeypatch) -> tuple:
+    from asvops.recording import reader
+
+    monkeypatch.setattr(reader, "COMPILED_FROM", 0 if compiled else 2**62)
+    try:
+        r = open_recording(path)
+    except RecordingError as exc:
+        return ("refused", str(exc))
+    assert r._compiled is compiled
+    return (r.problems, r.salvage_note, r.topics(), r.start_ns, r.end_ns, r.summary_message, list(r.messages()),
+            r.decode_errors)
+
+
+@fuzz
+@given(data=st.data())
+def test_the_compiled_walk_reads_a_damaged_file_as_the_python_walk_does(tmp_path, small_files, monkeypatch, data):
+    files, _ = small_files
+    blob = bytearray(files[data.draw(st.sampled_from(sorted(files)))])
+    for _ in range(data.draw(st.integers(0, 6))):
+        pos = data.draw(st.integers(8, len(blob) - 1))
+        blob[pos] ^= data.draw(st.integers(1, 255))
+    cut = data.draw(st.integers(len(blob) // 2, len(blob)))
+    path = write(tmp_path, bytes(blob[:cut]), "c.mcap")
+    assert _everything_read(path, True, monkeypatch) == _everything_read(path, False, monkeypatch)

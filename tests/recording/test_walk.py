@@ -1,5 +1,6 @@
-"""The compiled walk over a block of MCAP records (asvops.recording._walk, through the reader's
-_wanted_messages) against a plain walk written from the format, on random blocks whole and damaged."""
+"""The reader's two walks over a block of MCAP records, in Python and compiled (asvops.recording._walk, for
+large recordings), against a plain walk written from the format, on random blocks whole and damaged: the
+messages a reader wants, and the index of a chunk made at open."""
 
 from __future__ import annotations
 
@@ -53,27 +54,29 @@ def _plain_walk(buf: bytes, wanted: set[int], lo: int, hi: int) -> list | str:
     return out
 
 
-def _walked(buf: bytes, wanted: set[int], lo: int, hi: int) -> list | str:
+def _walked(buf: bytes, wanted: set[int], lo: int, hi: int, compiled: bool = True) -> list | str:
     try:
-        return _wanted_messages(buf, wanted, lo, hi)
+        return _wanted_messages(buf, wanted, lo, hi, compiled)
     except _Damage as exc:
         text = str(exc)
         return text[text.index("record at byte"):] if "runs past the end" in text else text
 
 
+@pytest.mark.parametrize("compiled", [False, True])
 @pytest.mark.parametrize("seed", range(40))
-def test_the_walk_finds_the_messages_a_plain_walk_finds(seed: int) -> None:
+def test_the_walk_finds_the_messages_a_plain_walk_finds(seed: int, compiled: bool) -> None:
     rng = np.random.default_rng(seed)
     buf = _block(rng, int(rng.integers(0, 300)))
     for _ in range(10):
         wanted = {int(c) for c in rng.choice([0, 1, 2, 3, 4, 5, 65535, 70000], size=int(rng.integers(0, 5)))}
         lo = _pick(rng, [0, 1, 2**62, 2**63])
         hi = _pick(rng, [lo, lo + 1, 2**63, 2**64 - 1, 2**64, 2**65])
-        assert _walked(buf, wanted, lo, hi) == _plain_walk(buf, wanted, lo, hi)
+        assert _walked(buf, wanted, lo, hi, compiled) == _plain_walk(buf, wanted, lo, hi)
 
 
+@pytest.mark.parametrize("compiled", [False, True])
 @pytest.mark.parametrize("seed", range(40))
-def test_a_damaged_block_stops_the_walk_where_a_plain_walk_stops(seed: int) -> None:
+def test_a_damaged_block_stops_the_walk_where_a_plain_walk_stops(seed: int, compiled: bool) -> None:
     rng = np.random.default_rng(1000 + seed)
     buf = bytearray(_block(rng, int(rng.integers(1, 200))))
     how = seed % 3
@@ -88,7 +91,7 @@ def test_a_damaged_block_stops_the_walk_where_a_plain_walk_stops(seed: int) -> N
         buf = buf[:at] + short + buf[at:]
     buf = bytes(buf)
     everything = {0, 1, 2, 3, 4, 5, 65535}
-    assert _walked(buf, everything, 0, 2**64) == _plain_walk(buf, everything, 0, 2**64)
+    assert _walked(buf, everything, 0, 2**64, compiled) == _plain_walk(buf, everything, 0, 2**64)
 
 
 def test_the_walk_never_reads_past_a_block_that_ends_inside_a_header() -> None:
@@ -204,11 +207,15 @@ def _by_topic(channels: dict, counts: dict[int, int]) -> dict[str, int]:
     return out
 
 
+@pytest.mark.parametrize("compiled", [False, True])
 @pytest.mark.parametrize("seed", range(60))
-def test_a_chunk_is_indexed_as_a_plain_walk_indexes_it(tmp_path, seed: int) -> None:
+def test_a_chunk_is_indexed_as_a_plain_walk_indexes_it(tmp_path, monkeypatch, seed: int, compiled: bool) -> None:
     from mcap.records import Chunk, DataEnd, Header
 
+    from asvops.recording import reader
     from asvops.recording.reader import MAGIC, open_recording
+
+    monkeypatch.setattr(reader, "COMPILED_FROM", 0 if compiled else 2**62)
 
     rng = np.random.default_rng(5000 + seed)
     first = [("schema", 1, 0), ("channel", 1, 1, "/loop/inputs"), ("channel", 2, 0, "/run/summary"),
@@ -228,6 +235,7 @@ def test_a_chunk_is_indexed_as_a_plain_walk_indexes_it(tmp_path, seed: int) -> N
     path.write_bytes(bytes(blob))
     counts, summary, damage = _expected(chunks, cut)
     r = open_recording(path)
+    assert r._compiled is compiled
     assert {topic: n for topic, (_, n) in r.topics().items() if n} == counts
     assert r._summary_raw == summary
     problems = [p for p in r.problems if "chunk record" in p]
