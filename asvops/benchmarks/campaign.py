@@ -6,7 +6,7 @@ The campaign is the issue's: Mill Creek at 10 Hz with 1 Hz GPS fixes and noise, 
 truth's drag ±30 %. Both pools run the same runs (0 … n − 1) through :class:`~asvops.campaign.executor.PoolExecutor`,
 so both pay the same per-task overhead. A pool's rate is taken once every worker is warm (has finished a run:
 spawned, imported, numba's kernels loaded): (n − w) runs over the time from the w-th finished run to the last.
-The pools take turns, twice each, and the best rate of each counts. The 1000-run figure adds the two-worker
+The pools take turns, three times each, and the best rate of each counts. The 1000-run figure adds the two-worker
 pool's start (until every worker is warm) to 1000 runs at its rate.
 """
 
@@ -49,7 +49,7 @@ def time_pool(campaign: Campaign, runs: int, workers: int) -> dict:
             "simulated_s": simulated}
 
 
-def benchmark_campaign(runs: int = 24, passes: int = 2) -> dict:
+def benchmark_campaign(runs: int = 24, passes: int = 3) -> dict:
     """One worker and two on the same ``runs`` runs (at least 4), alternately, ``passes`` times each: rows per
     pool and pass, the ratio of the pools' best rates and the 1000-run extrapolation from the two-worker pool's
     best pass. A pass takes a second or two, in which a shared machine's other tenants can take a core away

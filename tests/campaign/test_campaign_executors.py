@@ -132,7 +132,7 @@ def test_bench_campaign_section_times_one_and_two_workers_on_the_same_runs():
     assert result.exit_code == 0, result.stderr
     (section,) = json.loads(result.stdout)["sections"]
     rows = section["rows"]
-    assert [r["workers"] for r in rows] == [1, 2, 1, 2] and all(r["runs"] == 4 for r in rows)  # taking turns
+    assert [r["workers"] for r in rows] == [1, 2] * 3 and all(r["runs"] == 4 for r in rows)  # taking turns
     assert all(0 < r["warm_s"] < r["wall_s"] for r in rows)
     one = max(rows[0::2], key=lambda r: r["runs_per_s"])  # each pool's best pass counts
     two = max(rows[1::2], key=lambda r: r["runs_per_s"])
