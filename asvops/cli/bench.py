@@ -249,6 +249,7 @@ def _either_way(value: float, reference: float) -> float:
 def control_section(opts: BenchOptions) -> SectionResult:
     """One full control step (estimator + reference + controller + allocator) on the paper's simulation move,
     fed the measurements of a simulated run; the same step with Clarabel as the allocator is the baseline."""
+    from asvops.benchmarks.qp_peers import available_peers
     from asvops.core.allocation import Allocator as _Allocator
     from asvops.profiles import load_mission
     from asvops.runtime.config import build_run
@@ -263,27 +264,46 @@ def control_section(opts: BenchOptions) -> SectionResult:
               for t, p in zip(ticks, run.pose)]
     result = SectionResult(columns=[("case", "case"), ("allocator", "allocator"), ("median_us", "med µs"),
                                     ("p99_us", "p99 µs"), ("ratio_median", "×median")])
-    base = None
+    # the allocation the step is held against, measured as the allocation section measures it (among its
+    # reference methods), pass by pass between the steps' passes: this host's speed moves by half within a
+    # minute, and a step timed in one minute against an allocation timed in another moved the ratio 2.3 to 4.7
+    case, B, tau_max = _usna_sim_case()
+    peers = [p(B, np.zeros_like(tau_max), tau_max) for p in available_peers()[0]]
+    reference_demands = smooth_demands(tau_bar_net(B, tau_max), opts.samples)
+    runs = []
     for label, method in (("asvops", "active_set"), ("clarabel", "clarabel")):
         params, state0 = build_run(profile, mission, run.pose[0],
                                    allocator=_Allocator(profile.B, 0.0, profile.tau_max, method=method))
-        times: list[int] = []
-        for _ in range(opts.repeats):
+        runs.append((label, params, state0, []))
+    reference_us: list[float] = []
+    for _ in range(opts.repeats):
+        for label, params, state0, times in runs:
             state = state0
             for t, inp in zip(ticks, inputs):
                 t0 = time.perf_counter_ns()
                 state, _ = step(params, state, inp, float(t))
                 times.append(time.perf_counter_ns() - t0)
+        rows = _compare_allocations(case, B, tau_max, "smooth", reference_demands, 1, peers)
+        reference_us.append(rows[0]["median_us"])
+    base = None
+    for label, _, _, times in runs:
         med, p99 = _percentiles(times)
         base = base or med
         result.rows.append({"case": "usna-sim 6, paper move", "allocator": label, "median_us": med, "p99_us": p99,
                             "ratio_median": med / base})
-    alloc_us, alloc_source = _allocation_reference(opts)
+    alloc_us = float(np.median(reference_us))
+    result.rows.append({"case": "usna-sim 6, smooth demands", "allocator": "asvops: the allocation alone",
+                        "median_us": alloc_us, "p99_us": math.nan, "ratio_median": alloc_us / base})
     step_us = result.rows[0]["median_us"]
     result.checks = [_check("control step N=6 median µs", step_us, 50.0),
                      _check("control step N=6 median ÷ allocation N=6 median", step_us / alloc_us, 2.5)]
     result.notes.append("×median: time over the asvops step's; the baseline swaps only the allocator.")
-    result.notes.append(f"the allocation median the step is held against: {alloc_source}, {alloc_us:.1f} µs.")
+    section = ""
+    if opts.earlier.get("allocation") is not None:
+        section = f"; the allocation section's, earlier in the run: {_allocation_reference(opts)[0]:.1f} µs"
+    result.notes.append(f"the allocation median the step is held against: usna-sim 6 smooth, {alloc_us:.1f} µs, "
+                        "measured as the allocation section measures it, one pass after each pass of the steps "
+                        f"(the median of {len(reference_us)}){section}.")
     return result
 
 

@@ -54,12 +54,16 @@ def test_bench_json_shape_peers_progress_and_the_control_target_against_the_allo
     assert set(_checks(allocation)) >= {"N=6 smooth median µs", "N=6 smooth ×faster than clarabel"}
 
     checks = _checks(control)
-    step = next(r for r in control["rows"] if r["allocator"] == "asvops")
-    sim6 = next(r for r in rows if (r["case"], r["sequence"], r["method"]) == ("usna-sim 6", "smooth", "asvops"))
+    step, baseline, alone = control["rows"]
+    assert (step["allocator"], baseline["allocator"]) == ("asvops", "clarabel")
+    assert alone["allocator"] == "asvops: the allocation alone" and alone["median_us"] > 0
     assert checks["control step N=6 median µs"]["limit"] == 50.0
     ratio = checks["control step N=6 median ÷ allocation N=6 median"]
-    assert ratio["limit"] == 2.5 and math.isclose(ratio["value"], step["median_us"] / sim6["median_us"])
-    assert any("the allocation section's" in note for note in control["notes"])
+    # held against the allocation measured between the steps' passes, not the allocation section's minutes before
+    assert ratio["limit"] == 2.5 and math.isclose(ratio["value"], step["median_us"] / alone["median_us"])
+    sim6 = next(r for r in rows if (r["case"], r["sequence"], r["method"]) == ("usna-sim 6", "smooth", "asvops"))
+    assert any(f"the allocation section's, earlier in the run: {sim6['median_us']:.1f} µs" in note
+               for note in control["notes"])
 
     lines = result.stderr.splitlines()
     assert lines[0] == "bench: allocation (1/2) …" and lines[2] == "bench: control (2/2) …", lines
@@ -91,13 +95,15 @@ def test_bench_control_section_measures_the_step_against_a_baseline():
     assert result.exit_code == 0, result.output
     (section,) = json.loads(result.stdout)["sections"]
     rows = {r["allocator"]: r for r in section["rows"]}
-    assert set(rows) == {"asvops", "clarabel"}
+    assert set(rows) == {"asvops", "clarabel", "asvops: the allocation alone"}
     assert rows["asvops"]["ratio_median"] == 1.0 and rows["clarabel"]["median_us"] > 0
     assert section["checks"][0]["name"].startswith("control step")
-    # without the allocation section in the run, the control section measures the allocation median itself
+    # the control section measures the allocation median itself, whether or not the allocation section ran
     ratio = _checks(section)["control step N=6 median ÷ allocation N=6 median"]
-    assert ratio["limit"] == 2.5 and ratio["value"] > 0
-    assert any("measured in this section" in note for note in section["notes"])
+    alone = rows["asvops: the allocation alone"]["median_us"]
+    assert ratio["limit"] == 2.5 and ratio["value"] == rows["asvops"]["median_us"] / alone
+    assert any("one pass after each pass of the steps" in note for note in section["notes"])
+    assert not any("the allocation section's" in note for note in section["notes"])
 
 
 def test_bench_recorder_section_compares_with_and_without_recording():
