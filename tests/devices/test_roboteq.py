@@ -224,7 +224,14 @@ def test_no_command_for_a_second_trips_the_controller_watchdog(rig):
     assert seen[-1][0] - sent > 1.0, seen[-1][0] - sent
     assert all(power == 0x40 for _, trips, power in seen if trips == 0)
     assert emu.power["A"] == 0
-    assert ctl.poll() >= 1
+    # the emulator counts the trip before its runner writes the 'W' to the port: wait for the byte to arrive
+    seen_w = [0]
+
+    def w_read() -> bool:
+        seen_w[0] += ctl.poll()
+        return seen_w[0] >= 1
+
+    wait_until(w_read, message="the controller's 'W' to reach the driver")
     assert ctl.status.watchdog_trips >= 1
     assert any(e.kind == "watchdog" for e in ctl.events())
 
