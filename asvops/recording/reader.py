@@ -200,7 +200,6 @@ def _wanted_messages(buf: bytes, wanted: set[int], lo: int, hi: int,
     return out
 
 
-
 def _wanted_messages_compiled(buf: bytes, wanted: set[int], lo: int, hi: int) -> list[tuple[int, int, bytes]]:
     """:func:`_wanted_messages` by the compiled walk (asvops.recording._walk)."""
     from asvops.recording import _walk
@@ -508,7 +507,6 @@ class Recording:
             self.message_count += total
             self.start_ns = t_min if self.start_ns is None else min(self.start_ns, t_min)
             self.end_ns = t_max if self.end_ns is None else max(self.end_ns, t_max)
-
 
     def _chunk_compiled(self, pos: int, body: bytes) -> None:
         """:meth:`_chunk` by the compiled walk (asvops.recording._walk): the first damage in the chunk's order is
